@@ -82,6 +82,9 @@ from systems.arm_stepper import COMMANDED_STEPS, BaseStepper, StepperConfig, ste
 from systems.config import ConfigError, check_tree, require_non_negative, require_positive
 
 CONTROL_MODES = ("servo", "pid")
+# The viewer's camera (in the world, and where it looks): in front of the arm and to its right,
+# far enough back that the whole reach (0.345 m straight up) is in view.
+ARM_CAMERA = ((0.32, -0.38, 0.3), (0.1, 0.0, 0.1))
 # The revolute joints and the servo that drives each in servo mode (urdf/arm5.urdf).
 REVOLUTE_JOINTS = JOINT_NAMES[:4]
 SERVO_JOINTS = ("shoulder_pitch", "elbow_pitch", "wrist_roll", "gripper")
@@ -362,6 +365,8 @@ class ArmHandles:
     pids: dict[str, JointPid] = field(default_factory=dict)
     gravity: GravityFeedForward | None = None
     loggers: dict[str, VectorLogSink] = field(default_factory=dict)
+    # The MeshcatVisualizer, when the diagram draws in a Meshcat.
+    visualizer: object = None
     # Joint damping by joint name, N m s/rad: a context parameter (see `initialize`).
     joint_damping: dict[str, float] = field(default_factory=dict)
 
@@ -393,6 +398,14 @@ class ArmHandles:
             stepper_context = self.stepper.GetMyMutableContextFromRoot(root_context)
             stepper_context.get_mutable_discrete_state_vector().SetAtIndex(
                 COMMANDED_STEPS, float(steps_for_angle(self.stepper.config, float(q0[0]))))
+
+
+def arm_frame_period_sec(config: ArmConfig) -> float:
+    """The viewer's frame period: whole plant steps (whole IK passes for a continuous plant),
+    instants the simulation stops at anyway."""
+    from diagrams.viewer import frame_period_sec
+
+    return frame_period_sec(config.plant.time_step_sec or config.ik.solve_period_sec)
 
 
 def _selector(rows: list[tuple[int, float]], size: int) -> np.ndarray:
@@ -615,9 +628,10 @@ def build_arm_diagram(config: ArmConfig | None = None, control: str = "servo",
     for name, pid in handles.pids.items():
         log(f"{name}_pid", pid.GetOutputPort("state"))
     if meshcat is not None:
-        from pydrake.geometry import MeshcatVisualizer
+        from diagrams.viewer import add_visualizer
 
-        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
+        handles.visualizer = add_visualizer(builder, scene_graph, meshcat,
+                                            arm_frame_period_sec(config))
     diagram = builder.Build()
     diagram.set_name(f"arm_{control}")
     return diagram, handles
@@ -710,6 +724,9 @@ class ArmRun:
     # Tracking errors, grasp and placement, real-time factor (see `summarize_arm_run`).
     summary: dict
     waypoints: ArmWaypoints | None = None
+    # ``replay_html``: the self-contained replay of a recorded run; ``session``: the targets
+    # a live run was given, as a script (see `diagrams.arm_live`).
+    extra: dict = field(default_factory=dict)
 
 
 def arm_table(handles: ArmHandles, context: Context) -> dict[str, np.ndarray]:
@@ -868,7 +885,8 @@ def start_pose(waypoints: ArmWaypoints, ik: ArmIk | None = None) -> np.ndarray:
 
 def simulate_arm(waypoints: ArmWaypoints, control: str = "servo",
                  config: ArmConfig | None = None, duration_sec: float | None = None,
-                 settle_sec: float = 0.5) -> ArmRun:
+                 settle_sec: float = 0.5, meshcat=None, replay: bool = False,
+                 start_q=None) -> ArmRun:
     """Runs a waypoint script on the arm, with the block the script names.
 
     The arm starts at rest at the first waypoint (`start_pose`), the block (if the script has a
@@ -880,32 +898,80 @@ def simulate_arm(waypoints: ArmWaypoints, control: str = "servo",
         config: The arm; None for the defaults.
         duration_sec: Simulated time; None for the last waypoint's time plus ``settle_sec``.
         settle_sec: See ``duration_sec``.
+        meshcat: An optional Meshcat to draw in.
+        replay: Record the run and keep the self-contained HTML replay in
+            ``run.extra["replay_html"]``; without a meshcat a private one records it.
+        start_q: The arm's pose at the start; None for `start_pose` (IK of the first
+            waypoint). A live session's replay starts where the session started.
 
     Returns:
         The run, with the summary from `summarize_arm_run`.
     """
     config = config or ArmConfig()
     check_tree(waypoints, "waypoints")
-    q0 = start_pose(waypoints)
-    diagram, handles = build_arm_diagram(config, control, waypoints=waypoints,
-                                         block_pose=block_pose_for(waypoints, config),
-                                         initial_q=q0)
-    simulator = Simulator(diagram)
-    context = simulator.get_mutable_context()
-    handles.initialize(context, q0)
+    q0 = start_pose(waypoints) if start_q is None else np.asarray(start_q, dtype=float)
     duration = duration_sec if duration_sec is not None else waypoints.end_sec + settle_sec
     if not (math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration_sec must be a positive time, got {duration!r}")
-    start = time.perf_counter()
+    watched = meshcat is not None
+    if replay and not watched:
+        from diagrams.viewer import recording_meshcat
+
+        meshcat = recording_meshcat()
+    diagram, handles = build_arm_diagram(config, control, waypoints=waypoints,
+                                         block_pose=block_pose_for(waypoints, config),
+                                         initial_q=q0, meshcat=meshcat)
+    simulator = Simulator(diagram)
+    table, summary, extra = run_arm_simulator(
+        simulator, handles, q0, lambda: simulator.AdvanceTo(duration), waypoints,
+        meshcat if replay else None, watched)
+    return ArmRun(control=control, table=table, summary=summary, waypoints=waypoints,
+                  extra=extra)
+
+
+def run_arm_simulator(simulator: Simulator, handles: ArmHandles, q0, advance,
+                      waypoints: ArmWaypoints | None = None, recording_meshcat=None,
+                      watched: bool = False) -> tuple[dict, dict, dict]:
+    """Initializes an arm diagram's simulator at q0, advances it, and summarizes the run.
+
+    Args:
+        simulator: A simulator of a diagram that is, or contains, the arm diagram.
+        handles: The arm diagram's handles.
+        q0: The arm's pose at rest at the start.
+        advance: Called once to advance the simulator (to a time, or until told to stop).
+        waypoints: The script the run followed, for the grasp outcome; None for none.
+        recording_meshcat: The meshcat the visualizer draws in, to record a replay of the run
+            (``extra["replay_html"]``); None records nothing.
+        watched: Someone watches the page live (the recording also draws each frame).
+
+    Returns:
+        The table (`arm_table`), the summary (`summarize_arm_run` with ``sim_sec``,
+        ``wall_clock_sec`` and ``real_time_factor``) and the extras.
+    """
+    context = simulator.get_mutable_context()
+    handles.initialize(context, q0)
     simulator.Initialize()
-    simulator.AdvanceTo(duration)
+    recording = None
+    if recording_meshcat is not None:
+        from diagrams.viewer import Replay
+
+        if not watched:
+            recording_meshcat.SetCameraPose(*ARM_CAMERA)
+        recording = Replay(recording_meshcat, handles.visualizer, context, watched)
+    start_sec = context.get_time()
+    start = time.perf_counter()
+    advance()
     wall = time.perf_counter() - start
     table = arm_table(handles, simulator.get_context())
-    summary = summarize_arm_run(table, waypoints, config, control)
-    summary["sim_sec"] = float(duration)
+    summary = summarize_arm_run(table, waypoints, handles.config, handles.control)
+    simulated = context.get_time() - start_sec
+    summary["sim_sec"] = float(simulated)
     summary["wall_clock_sec"] = float(wall)
-    summary["real_time_factor"] = float(duration / wall) if wall > 0 else math.inf
-    return ArmRun(control=control, table=table, summary=summary, waypoints=waypoints)
+    summary["real_time_factor"] = float(simulated / wall) if wall > 0 else math.inf
+    extra = {}
+    if recording is not None:
+        extra["replay_html"] = recording.finish()
+    return table, summary, extra
 
 
 def summarize_arm_run(table: dict[str, np.ndarray], waypoints: ArmWaypoints | None,

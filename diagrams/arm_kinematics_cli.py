@@ -15,8 +15,8 @@ same order; each has ``success``, ``q`` (radians), ``joint_names``, ``position_e
 so and where the nearest reachable point is); bad input exits with status 2 and a one-line
 message, as every botlab command does.
 
-`add_arm_kinematics_commands` adds both commands to an argparse subparsers object; `main` runs
-them on their own (``python -m diagrams.arm_kinematics_cli fk ...``).
+`add_arm_kinematics_commands` adds both commands to the ``botlab arm`` subparsers
+(diagrams/cli.py).
 """
 
 
@@ -42,7 +42,6 @@ from systems.arm_model import (
     load_kinematic_arm,
     q_to_servo_degrees,
 )
-from systems.config import ConfigError
 
 
 def _numbers(texts: list[str], what: str) -> list[float]:
@@ -262,27 +261,3 @@ def _print_ik(result) -> None:
               + " ".join(f"{v:+.4f}" for v in solution.q))
     if result.message:
         print(f"  {result.message}")
-
-
-def make_parser() -> argparse.ArgumentParser:
-    """A stand-alone ``botlab arm`` parser with ``fk`` and ``ik``."""
-    parser = argparse.ArgumentParser(prog="botlab arm",
-                                     description="Kinematics of the 5-DOF desktop arm.")
-    commands = parser.add_subparsers(dest="command", required=True)
-    add_arm_kinematics_commands(commands)
-    return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Runs ``fk`` or ``ik``; bad input exits with status 2 and a one-line message."""
-    args = make_parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except (ConfigError, ValueError, FileNotFoundError) as error:
-        message = " ".join(str(error).split())
-        print(f"botlab arm {args.arm_command}: error: {message}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,7 +1,7 @@
 """``botlab arm move``: pick and place through waypoints, simulated, with its numbers and plots.
 
     botlab arm move [--waypoints FILE] [--control servo|pid] [--config FILE] [--out DIR]
-                    [--json]
+                    [--duration S] [--view] [--no-replay] [--json]
 
 ``--waypoints`` is an `ArmWaypoints` YAML (default: notebooks/arm_pick_and_place.yaml): tool
 targets in the base frame with a gripper command each, and the block's start and goal. The
@@ -13,15 +13,25 @@ and writes to the output directory (default botlab_output/arm):
 - ``arm_move_<control>.csv``: every logged column at 100 Hz;
 - ``arm_move_<control>_joints.png``: each joint's set-point and angle;
 - ``arm_move_<control>_path.png``: the tool's path and the block's, seen from above and from the
-  side, with the waypoints.
+  side, with the waypoints;
+- ``arm_move_<control>_summary.json``: the summary;
+- ``arm_move_<control>_replay.html``: a self-contained replay (unless ``--no-replay``).
+
+``--view`` opens a Meshcat page instead (it prints the URL) with sliders for the tool's target,
+and runs in real time, the IK following the sliders, until ``--duration`` (default 600 s), the
+page's End run (Esc) or Ctrl-C (see diagrams/arm_live.py). The arm starts at rest at the
+script's first waypoint, with no block. The files are named ``arm_live_<control>...``, and
+``arm_live_<control>_session.yaml`` is the targets given, as a script that replays the session
+with ``--waypoints``.
 
 Exit status: 0 when the script's block was picked and placed within 5 mm of its goal (or the
-script has no block), 1 when not, 2 for bad input (with a one-line message).
+script has no block, or the run was live), 1 when not, 2 for bad input (with a one-line message).
 """
 
 import argparse
 import csv
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -41,7 +51,7 @@ from diagrams.arm import (  # noqa: E402
 )
 from systems.arm_ik_system import ArmWaypoints  # noqa: E402
 from systems.arm_model import JOINT_NAMES  # noqa: E402
-from systems.config import ConfigError, load_config  # noqa: E402
+from systems.config import dump_config, load_config  # noqa: E402
 
 DEFAULT_WAYPOINTS = Path(__file__).resolve().parent.parent / "notebooks" / \
     "arm_pick_and_place.yaml"
@@ -62,6 +72,14 @@ def add_arm_move_command(subparsers) -> argparse.ArgumentParser:
                       help="ArmConfig YAML (only the keys it changes)")
     move.add_argument("--out", default=None, metavar="DIR",
                       help=f"output directory (default {DEFAULT_OUT})")
+    move.add_argument("--duration", type=float, default=None, metavar="S",
+                      help="simulated seconds (default: the script's last waypoint + 0.5 s; "
+                           "with --view 600, a long session ended by hand)")
+    move.add_argument("--view", action="store_true",
+                      help="open a Meshcat page with sliders for the tool target and run in "
+                           "real time; End run (Esc) or Ctrl-C ends it and the files are written")
+    move.add_argument("--no-replay", action="store_true",
+                      help="do not record the self-contained replay HTML")
     move.add_argument("--json", action="store_true", help="print the summary as JSON")
     move.set_defaults(func=run_move, arm_command="move")
     return move
@@ -86,27 +104,53 @@ def run_move(args) -> int:
         raise ValueError(f"unknown --control {args.control!r}; choose servo or pid")
     waypoints = load_waypoints(args.waypoints)
     config = load_config(ArmConfig, filename=args.config) if args.config else ArmConfig()
-    start_pose(waypoints)  # an unreachable start is bad input: say so before simulating
-    if not args.json:
-        print(f"simulating {waypoints.end_sec:g} s of {Path(args.waypoints).name} under "
-              f"{args.control} control ...", file=sys.stderr)
-    run = simulate_arm(waypoints, args.control, config)
+    start_q = start_pose(waypoints)  # an unreachable start is bad input: say so before running
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise ValueError(f"--duration must be a positive number of seconds, got "
+                         f"{args.duration:g}")
+    if args.view:
+        run = _run_live(args, config, start_q)
+    else:
+        if not args.json:
+            seconds = args.duration if args.duration is not None else waypoints.end_sec + 0.5
+            print(f"simulating {seconds:g} s of {Path(args.waypoints).name} under "
+                  f"{args.control} control ...", file=sys.stderr)
+        run = simulate_arm(waypoints, args.control, config, duration_sec=args.duration,
+                           replay=not args.no_replay)
     out = Path(args.out) if args.out is not None else DEFAULT_OUT
     written = write_arm_run(run, out)
     if args.json:
         print(json.dumps(run.summary, indent=2))
     else:
         print(format_summary(run.summary))
+        if args.view:
+            print(f"run ended ({run.summary['ended_by']}) at {run.summary['ended_at_s']:.2f} s")
         print(f"\nwrote {', '.join(path.name for path in written)} to {out}/")
     grasp = run.summary.get("grasp") or {}
     return 0 if not grasp or grasp.get("success") else 1
 
 
+def _run_live(args, config: ArmConfig, start_q: np.ndarray) -> ArmRun:
+    """``--view``: the page's sliders drive the target in real time."""
+    from diagrams.arm_live import simulate_arm_live
+    from diagrams.viewer import live_meshcat
+
+    duration = args.duration if args.duration is not None else 600.0
+    meshcat = live_meshcat()
+    print(f"Meshcat: open {meshcat.web_url()}\n  the arm runs in real time for up to "
+          f"{duration:g} s under {args.control} control: the Target sliders (or W/S, A/D, "
+          f"R/F) move the tool, the marker turns red out of reach, Esc (End run) or Ctrl-C "
+          f"ends the run", file=sys.stderr if args.json else sys.stdout, flush=True)
+    return simulate_arm_live(meshcat, start_q, args.control, config, duration_sec=duration,
+                             replay=not args.no_replay, progress=not args.json)
+
+
 def write_arm_run(run: ArmRun, out_dir: str | Path) -> list[Path]:
-    """Writes the run's CSV and its two figures; returns their paths."""
+    """Writes the run's CSV, its two figures, its summary and (when recorded) its replay, and a
+    live run's session script; returns their paths."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    stem = f"arm_move_{run.control}"
+    stem = f"arm_{'live' if 'session' in run.extra else 'move'}_{run.control}"
     table = run.table
     columns = list(table)
     csv_path = out_dir / f"{stem}.csv"
@@ -115,8 +159,18 @@ def write_arm_run(run: ArmRun, out_dir: str | Path) -> list[Path]:
         writer.writerow(columns)
         for row in zip(*(table[c] for c in columns), strict=True):
             writer.writerow([f"{v:.9g}" for v in row])
-    return [csv_path, plot_joint_tracking(run, out_dir / f"{stem}_joints.png"),
-            plot_tool_path(run, out_dir / f"{stem}_path.png")]
+    summary_path = out_dir / f"{stem}_summary.json"
+    summary_path.write_text(json.dumps(run.summary, indent=2) + "\n")
+    written = [csv_path, summary_path,
+               plot_joint_tracking(run, out_dir / f"{stem}_joints.png"),
+               plot_tool_path(run, out_dir / f"{stem}_path.png")]
+    if "replay_html" in run.extra:
+        written.append(out_dir / f"{stem}_replay.html")
+        written[-1].write_text(run.extra["replay_html"])
+    if "session" in run.extra:
+        written.append(out_dir / f"{stem}_session.yaml")
+        dump_config(run.extra["session"], written[-1])
+    return written
 
 
 def plot_joint_tracking(run: ArmRun, path: Path) -> Path:
@@ -185,25 +239,3 @@ def _save(figure, path: Path) -> Path:
     figure.savefig(path, dpi=110)
     plt.close(figure)
     return path
-
-
-def make_parser() -> argparse.ArgumentParser:
-    """A stand-alone ``botlab arm`` parser with ``move``."""
-    parser = argparse.ArgumentParser(prog="botlab arm", description="The 5-DOF arm, moving.")
-    add_arm_move_command(parser.add_subparsers(dest="command", required=True))
-    return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Runs ``move``; bad input exits with status 2 and a one-line message."""
-    args = make_parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except (ConfigError, ValueError, FileNotFoundError) as error:
-        message = " ".join(str(error).split())
-        print(f"botlab arm {args.arm_command}: error: {message}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -8,7 +8,8 @@
     botlab arm fk Q1 Q2 Q3 Q4 Q5 [--json]
     botlab arm ik X Y Z [--method NAME] [--urdf FILE --base-frame NAME --tool-frame NAME]
                         [--targets FILE.csv] [--json]
-    botlab arm move [--waypoints FILE] [--control servo|pid] [--config FILE] [--out DIR] [--json]
+    botlab arm move [--waypoints FILE] [--control servo|pid] [--config FILE] [--out DIR]
+                    [--duration S] [--view] [--no-replay] [--json]
     botlab campaign --runs N [--vary FILE] [--scheduler ADDRESS] [--workers K] [--seed S]
                     [--out DIR] [--json]
     botlab envelope [--out DIR]
@@ -216,7 +217,8 @@ def main(argv: list[str] | None = None) -> int:
         return handlers[args.command](args) if args.command in handlers else args.func(args)
     except (ConfigError, ValueError, FileNotFoundError) as error:
         where = f"{args.command} {args.arm_command}" if args.command == "arm" else args.command
-        print(f"botlab {where}: error: {error}", file=sys.stderr)
+        # One line, however the message was wrapped.
+        print(f"botlab {where}: error: {' '.join(str(error).split())}", file=sys.stderr)
         return 2
 
 

@@ -8,14 +8,15 @@ import numpy as np
 import pytest
 
 from diagrams.arm_bench import bench_ik
-from diagrams.arm_kinematics_cli import add_arm_kinematics_commands, main, read_targets
+from diagrams.arm_kinematics_cli import add_arm_kinematics_commands, read_targets
+from diagrams.cli import main
 from systems.arm_dh import arm_dh_table
 from systems.arm_model import JOINT_NAMES, load_kinematic_arm
 from tests.test_arm_model import stl_arm_fk, write_stl_arm
 
 
 def run(capsys, *argv):
-    code = main(list(argv))
+    code = main(["arm", *argv])
     out, err = capsys.readouterr()
     return code, out, err
 

@@ -10,7 +10,9 @@ import json
 
 import pytest
 
-from diagrams.arm_move_cli import DEFAULT_WAYPOINTS, add_arm_move_command, main
+from diagrams.arm_move_cli import DEFAULT_WAYPOINTS, add_arm_move_command
+from diagrams.cli import main
+from diagrams.viewer import external_scripts
 from systems.arm_model import JOINT_NAMES
 
 SHORT_SCRIPT = """
@@ -26,7 +28,7 @@ block_goal: [0.2, 0.09]
 
 
 def run(capsys, *argv):
-    code = main(list(argv))
+    code = main(["arm", *argv])
     out, err = capsys.readouterr()
     return code, out, err
 
@@ -58,9 +60,14 @@ def test_move_prints_tracking_and_writes_csv_and_plots(capsys, tmp_path):
     assert "real-time factor" in out
     names = sorted(path.name for path in out_dir.iterdir())
     assert names == ["arm_move_servo.csv", "arm_move_servo_joints.png",
-                     "arm_move_servo_path.png"]
+                     "arm_move_servo_path.png", "arm_move_servo_replay.html",
+                     "arm_move_servo_summary.json"]
     for png in out_dir.glob("*.png"):
         assert png.stat().st_size > 10_000
+    summary = json.loads((out_dir / "arm_move_servo_summary.json").read_text())
+    assert summary["sim_sec"] == pytest.approx(1.5)
+    # The replay plays with no server: every script is inline.
+    assert not external_scripts((out_dir / "arm_move_servo_replay.html").read_text())
     with (out_dir / "arm_move_servo.csv").open() as file:
         rows = list(csv.DictReader(file))
     assert len(rows) == 151  # 1.5 s at 100 Hz, both ends
@@ -76,19 +83,23 @@ def test_move_prints_tracking_and_writes_csv_and_plots(capsys, tmp_path):
 def test_a_block_that_is_not_picked_exits_1_and_json_says_why(capsys, tmp_path):
     script = write(tmp_path, MISSED_BLOCK_SCRIPT)
     code, out, _ = run(capsys, "move", "--waypoints", str(script), "--control", "pid",
-                       "--out", str(tmp_path / "out"), "--json")
+                       "--out", str(tmp_path / "out"), "--json", "--no-replay",
+                       "--duration", "1.2")
     assert code == 1
     summary = json.loads(out)
     assert summary["control"] == "pid"
     assert summary["grasp"]["lifted"] is False and summary["grasp"]["success"] is False
     assert summary["grasp"]["placement_error_m"] == pytest.approx(0.18, abs=0.01)
     assert set(summary["tracking"]) == set(JOINT_NAMES)
+    assert summary["sim_sec"] == pytest.approx(1.2)
     assert (tmp_path / "out" / "arm_move_pid.csv").is_file()
+    assert not (tmp_path / "out" / "arm_move_pid_replay.html").exists()
 
 
 @pytest.mark.parametrize("text, argv, fragments", [
     (None, ["--waypoints", "missing.yaml"], ["no such waypoints file", "missing.yaml"]),
     (SHORT_SCRIPT, ["--control", "torque"], ["unknown --control 'torque'"]),
+    (SHORT_SCRIPT, ["--duration", "-1"], ["--duration must be a positive"]),
     (SHORT_SCRIPT.replace("gripper: open}", "grip: open}", 1), [], ["grip"]),
     (SHORT_SCRIPT.replace("frame: base_link", "frame: world"), [], ["no frame named 'world'"]),
     (SHORT_SCRIPT.replace("[0.22, 0.0, 0.10]", "[0.5, 0.0, 0.10]"), [],

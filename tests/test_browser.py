@@ -100,3 +100,46 @@ def test_the_live_page_draws_the_robot_and_shows_the_remote(tmp_path):
     print("live pixels with the robot", with_robot, "hidden", without)
     assert with_robot["blue"] > 400 and with_robot["yellow"] > 50
     assert without["blue"] < 5 and without["yellow"] < 5
+
+
+def test_the_live_arm_page_draws_the_arm_and_its_target_and_shows_the_sliders(tmp_path):
+    from diagrams.arm import pick_and_place_waypoints, start_pose
+    from diagrams.arm_live import simulate_arm_live
+    from systems.live_target import TARGET_SLIDERS
+
+    meshcat = recording_meshcat()
+    meshcat.SetProperty("/Axes", "visible", False)
+    seen = {}
+
+    def look(t):
+        # Mid-run, from the simulation's own thread: Meshcat's server thread serves the page.
+        if seen:
+            return
+        url = meshcat.web_url()
+        seen["dom"] = page_dom(url, wait_ms=2000)
+        seen["with"] = arm_pixels(screenshot(url, tmp_path / "arm.png", wait_ms=2000, **WINDOW))
+        meshcat.SetProperty(ARM_PATH, "visible", False)
+        meshcat.SetProperty("/botlab", "visible", False)
+        seen["without"] = arm_pixels(screenshot(url, tmp_path / "arm_hidden.png", wait_ms=2000,
+                                                **WINDOW))
+
+    simulate_arm_live(meshcat, start_pose(pick_and_place_waypoints()), duration_sec=0.08,
+                      realtime_rate=0.0, replay=False, on_chunk=look)
+    print("live arm pixels", seen["with"], "hidden", seen["without"])
+    for slider in TARGET_SLIDERS:
+        assert slider.label in seen["dom"]
+    assert seen["with"]["blue"] > 200 and seen["with"]["green"] > 20
+    assert seen["without"]["blue"] < 5 and seen["without"]["green"] < 5
+
+
+# The arm's model in the visualizer's tree (urdf/arm5.urdf's robot name).
+ARM_PATH = "/drake/visualizer/arm5"
+
+
+def arm_pixels(png) -> dict:
+    """Pixels in the arm's blue (0.15, 0.35, 0.80) and the target marker's green."""
+    image = read_png(png).astype(int)
+    r, g, b = image[..., 0], image[..., 1], image[..., 2]
+    blue = (b > 120) & (b > r + 80) & (b > g + 50)
+    green = (g > 120) & (g > r + 60) & (g > b + 60)
+    return {"blue": int(blue.sum()), "green": int(green.sum())}
