@@ -1,5 +1,7 @@
-"""Small test rigs: the Tumbller's plant held in the air or at a fixed lean, with its parts."""
+"""Small test rigs: the Tumbller's plant held in the air or at a fixed lean, with its parts;
+a live run's End run clicked and its command line interrupted."""
 
+import contextlib
 import math
 
 from pydrake.math import RigidTransform, RollPitchYaw
@@ -54,3 +56,57 @@ def spinning_wheels(pwm, drive=None, initial_rate=0.0, simulator_config=None):
     for joint in model.wheel_joints:
         joint.set_angular_rate(context, initial_rate)
     return simulator, model, context, logger
+
+
+def interrupted_live_cli(argv: list[str], running_sec: float) -> tuple[int, dict]:
+    """Runs ``botlab <argv> --json`` (a ``--view`` command), presses Ctrl-C once it has printed
+    the page's URL and run ``running_sec``, and returns its exit status and printed summary."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import pytest
+
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    process = subprocess.Popen([sys.executable, "-m", "diagrams.cli", *argv, "--json"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        # The page's URL comes first (on stderr with --json); then the run is under way.
+        for line in process.stderr:
+            if "Meshcat: open http" in line:
+                break
+        else:
+            pytest.fail(f"botlab {' '.join(argv)} printed no URL")
+        time.sleep(running_sec)
+        process.send_signal(signal.SIGINT)
+        stdout, _ = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    return process.returncode, json.loads(stdout) if process.returncode == 0 else {}
+
+
+@contextlib.contextmanager
+def end_run_clicked_every(meshcat, first_sec: float, every_sec: float = 0.3):
+    """While active, the page's End run is clicked after ``first_sec`` of wall clock and every
+    ``every_sec`` after that, as a user's click arrives during a real-time run.
+
+    Meshcat takes injected clicks only on the thread that made it, so an interval timer's
+    handler (which Python runs on the main thread, between the simulation's callbacks) clicks;
+    a click before the button exists is lost, as on a page still loading.
+    """
+    import signal
+
+    from diagrams.viewer import END_BUTTON_LABEL, press_button
+
+    previous = signal.signal(signal.SIGALRM,
+                             lambda signum, frame: press_button(meshcat, END_BUTTON_LABEL))
+    signal.setitimer(signal.ITIMER_REAL, first_sec, every_sec)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)

@@ -4,12 +4,6 @@ The sliders are moved through Meshcat's own API (`SetSliderValue`, what a browse
 arrives as), between the simulator's frames, as a user's drag arrives between them.
 """
 
-import json
-import os
-import signal
-import subprocess
-import sys
-import time
 
 import numpy as np
 import pytest
@@ -17,10 +11,11 @@ import pytest
 from diagrams.arm import pick_and_place_waypoints, simulate_arm, start_pose
 from diagrams.arm_live import session_waypoints, simulate_arm_live
 from diagrams.arm_move_cli import write_arm_run
-from diagrams.viewer import END_BUTTON_LABEL, external_scripts, press_button, recording_meshcat
+from diagrams.viewer import external_scripts, recording_meshcat
 from systems.arm_ik_system import ArmWaypoints
 from systems.config import load_config
 from systems.live_target import MARKER_PATH, TARGET_SLIDERS, LiveTarget
+from tests.rigs import end_run_clicked_every, interrupted_live_cli
 
 X, Y, Z = (slider.label for slider in TARGET_SLIDERS)
 
@@ -143,16 +138,8 @@ def test_the_live_target_rejects_bad_input():
 
 def test_the_end_button_ends_a_real_time_run_and_the_files_are_written(start_q, tmp_path):
     meshcat = recording_meshcat()
-    # Meshcat takes injected clicks only on its own thread: an interval timer's handler runs on
-    # the main thread between the simulation's callbacks (see tests/test_viewer.py).
-    previous = signal.signal(signal.SIGALRM,
-                             lambda signum, frame: press_button(meshcat, END_BUTTON_LABEL))
-    signal.setitimer(signal.ITIMER_REAL, 0.5, 0.3)
-    try:
+    with end_run_clicked_every(meshcat, 0.5):
         run = simulate_arm_live(meshcat, start_q, "pid", duration_sec=30.0)
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0.0)
-        signal.signal(signal.SIGALRM, previous)
     summary = run.summary
     assert summary["ended_by"] == "button"
     assert 0.0 < summary["ended_at_s"] < 30.0
@@ -170,25 +157,10 @@ def test_the_end_button_ends_a_real_time_run_and_the_files_are_written(start_q, 
 
 def test_ctrl_c_ends_a_live_cli_run_and_the_files_are_written(tmp_path):
     out = tmp_path / "live"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    process = subprocess.Popen(
-        [sys.executable, "-m", "diagrams.cli", "arm", "move", "--view", "--control", "pid",
-         "--duration", "120", "--out", str(out), "--json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    try:
-        for line in process.stderr:
-            if "Meshcat: open http" in line:
-                break
-        else:
-            pytest.fail("botlab arm move --view printed no URL")
-        time.sleep(2.0)
-        process.send_signal(signal.SIGINT)
-        stdout, _ = process.communicate(timeout=60)
-    finally:
-        if process.poll() is None:
-            process.kill()
-    assert process.returncode == 0
-    summary = json.loads(stdout)
+    code, summary = interrupted_live_cli(
+        ["arm", "move", "--view", "--control", "pid", "--duration", "120", "--out", str(out)],
+        2.0)
+    assert code == 0
     assert summary["ended_by"] == "ctrl-c"
     assert 0.0 < summary["ended_at_s"] < 120.0
     rows = (out / "arm_live_pid.csv").read_text().splitlines()

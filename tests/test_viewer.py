@@ -1,11 +1,5 @@
 """The live view: the page's remote drives the robot, a session replays, Ctrl-C ends it cleanly."""
 
-import json
-import os
-import signal
-import subprocess
-import sys
-import time
 
 import numpy as np
 import pytest
@@ -13,7 +7,6 @@ import pytest
 from diagrams.balance import prepare_tumbler, simulate_tumbler, tick_table, write_run
 from diagrams.cli import main
 from diagrams.viewer import (
-    END_BUTTON_LABEL,
     _msgpack_map,
     frame_period_sec,
     press_button,
@@ -29,6 +22,7 @@ from systems.live_remote import (
 )
 from systems.remote_commands import REMOTE_KEYS, CommandScript
 from systems.tumbler_config import TumblerConfig
+from tests.rigs import end_run_clicked_every, interrupted_live_cli
 
 TICK = 0.005
 BUTTON = {button.key: button.label for button in (*REMOTE_BUTTONS, PUSH_BUTTON)}
@@ -142,19 +136,10 @@ def test_a_live_session_replays_exactly_from_what_was_pressed(meshcat):
 
 
 def test_the_end_button_ends_a_real_time_run_and_it_is_summarized(meshcat, tmp_path):
-    # Clicks arrive from the page while the run goes on in real time. Meshcat takes injected
-    # messages only on the thread that made it, so an interval timer's handler (which Python
-    # runs on the main thread, between the simulation's callbacks) clicks every 0.3 s; a click
-    # before the button exists is lost, as on a page still loading.
-    previous = signal.signal(signal.SIGALRM,
-                             lambda signum, frame: press_button(meshcat, END_BUTTON_LABEL))
-    signal.setitimer(signal.ITIMER_REAL, 0.3, 0.3)
-    try:
+    # Clicks arrive from the page while the run goes on in real time.
+    with end_run_clicked_every(meshcat, 0.3):
         run = simulate_tumbler(TumblerConfig(), 3.0, 30.0, meshcat=meshcat, live=True,
                                realtime_rate=1.0, replay=True)
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0.0)
-        signal.signal(signal.SIGALRM, previous)
     summary = run.summary
     assert summary["ended_by"] == "button"
     assert 0.0 < summary["ended_at_s"] < 30.0
@@ -183,26 +168,9 @@ def test_help_says_how_long_a_live_session_lasts(capsys):
 
 def test_ctrl_c_ends_a_live_cli_run_and_the_logs_are_written(tmp_path):
     out = tmp_path / "live"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    process = subprocess.Popen(
-        [sys.executable, "-m", "diagrams.cli", "balance", "--view", "--duration", "120",
-         "--out", str(out), "--json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    try:
-        # The page's URL comes first (on stderr with --json); then the run is under way.
-        for line in process.stderr:
-            if "Meshcat: open http" in line:
-                break
-        else:
-            pytest.fail("botlab balance --view printed no URL")
-        time.sleep(1.5)
-        process.send_signal(signal.SIGINT)
-        stdout, _ = process.communicate(timeout=60)
-    finally:
-        if process.poll() is None:
-            process.kill()
-    assert process.returncode == 0
-    summary = json.loads(stdout)
+    code, summary = interrupted_live_cli(
+        ["balance", "--view", "--duration", "120", "--out", str(out)], 1.5)
+    assert code == 0
     assert summary["ended_by"] == "ctrl-c"
     assert 0.0 < summary["ended_at_s"] < 120.0
     rows = (out / "log.csv").read_text().splitlines()
