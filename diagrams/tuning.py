@@ -918,9 +918,13 @@ def plot_ultimate_point(result: ZieglerNicholsResult, loop: FirmwareLoop, path,
 def plot_recipe(result: RecipeResult, loop: FirmwareLoop, path):
     """The recipe's path over the lifted model's stable region in (kp_balance, kd_balance)."""
     plt = _pyplot()
-    kp = np.linspace(0.0, 60.0, 61)
-    kd = np.linspace(0.0, 6.0, 61)
-    base = _without_derivative(loop.config.gains)
+    configured = loop.config.gains
+    # Wide enough for the whole path and the robot's own gains.
+    kp_top = max(60.0, 1.2 * max([configured.kp_balance, *(s.kp_balance for s in result.steps)]))
+    kd_top = max(6.0, 1.2 * max([configured.kd_balance, *(s.kd_balance for s in result.steps)]))
+    kp = np.linspace(0.0, kp_top, 61)
+    kd = np.linspace(0.0, kd_top, 61)
+    base = _without_derivative(configured)
     region = stable_region(kp, kd, loop=dataclasses.replace(
         loop, config=dataclasses.replace(loop.config, gains=base)))
     figure, axis = plt.subplots(figsize=(7.5, 5.5))
@@ -935,8 +939,8 @@ def plot_recipe(result: RecipeResult, loop: FirmwareLoop, path):
               label=f"kd = {result.rules.kd_over_kp:g} kp")
     axis.plot(result.gains.kp_balance, result.gains.kd_balance, "s", color="white",
               markeredgecolor="black", markersize=10, label="recipe's result")
-    axis.plot(CascadeGains().kp_balance, CascadeGains().kd_balance, "*", markersize=15,
-              color="tab:blue", markeredgecolor="white", label="firmware gains")
+    axis.plot(configured.kp_balance, configured.kd_balance, "*", markersize=15,
+              color="tab:blue", markeredgecolor="white", label="the robot's gains")
     axis.set_xlabel("kp_balance")
     axis.set_ylabel("kd_balance")
     axis.set_title("The seed's recipe, step by step")

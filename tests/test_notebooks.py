@@ -16,6 +16,9 @@ NOTEBOOK_FIGURES = {
                         "02_missing_dt_offline.png", "02_missing_dt_closed_loop.png"),
     "03_stability.ipynb": ("03_eigenvalues.png", "03_kp_locus.png", "03_region_balance.png",
                            "03_region_speed.png", "03_region_check.png", "03_open_loop.png"),
+    "04_tuning.ipynb": ("04_zn_ultimate.png", "04_recipe_path.png", "04_compare_step.png",
+                        "04_compare_step_first_600ms.png", "04_compare_push.png",
+                        "04_eigenvalues.png"),
 }
 
 
