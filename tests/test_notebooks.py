@@ -19,6 +19,9 @@ NOTEBOOK_FIGURES = {
     "04_tuning.ipynb": ("04_zn_ultimate.png", "04_recipe_path.png", "04_compare_step.png",
                         "04_compare_step_first_600ms.png", "04_compare_push.png",
                         "04_eigenvalues.png"),
+    "05_arm.ipynb": ("05_arm_workspace.png", "05_ik_methods.png", "05_shoulder_step.png",
+                     "05_pick_servo_joints.png", "05_pick_pid_joints.png",
+                     "05_pick_servo_path.png", "05_pick_pid_path.png", "05_pick_block.png"),
 }
 
 
