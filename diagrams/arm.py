@@ -21,23 +21,9 @@ mode a new command reaches a servo at its next 50 Hz frame (20 ms later at most;
 the IK's own instant still latches the old command, as a servo that is mid-frame does), and the
 stepper driver sees a new target at its next 0.1 ms step-clock tick.
 
-The actuators' motors, reflected at the joints. The servo and stepper models of systems/ hold
-no inertia ("the motor's and gears' inertia reflected at the output belongs in the plant"), and
-urdf/arm5.urdf gives its joints no damping ("the actuator models own the gearbox losses"). So
-the drive configurations here put in the plant what each drive adds:
-
-- servo mode: each servo's motor and gear train as a reflected rotor inertia on its joint
-  (`ServoDrivesConfig`), the stepper's rotor (datasheet) on the base, and the base bearing's
-  friction as joint damping. The servos' own torque-speed line is their back-EMF.
-- pid mode: the closed-loop drive that `systems.arm_pid` is parameterised for, a JGB37-520
-  class 12 V gear motor with an encoder at each revolute joint (2 N m at stall, 110 rpm,
-  1:90): its rotor inertia and gear ratio on the joint's actuator, its back-EMF through the
-  H-bridge as joint damping (torque limit / no-load speed), and the joint's effort limit set to
-  the motor's stall torque (urdf/arm5.urdf's limits are the servos').
-
-These parameters describe motors; they sit here, beside the wiring that chooses a drive,
-because the systems they belong to (`systems.arm_servo`, `systems.arm_pid`) do not model the
-motor's inertia.
+The actuators' motors, reflected at the joints (`systems.arm_drives`), go into the plant here,
+as the wiring chooses a drive: rotor inertias and gear ratios on the joints' actuators, back-EMF
+and bearing friction as joint damping (a context parameter, see `ArmHandles.initialize`).
 """
 
 import math
@@ -47,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     LogVectorOutput,
@@ -57,6 +43,16 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
+from systems.arm_drives import (
+    GRIPPER,
+    GRIPPER_PINION_RADIUS_M,
+    REVOLUTE_JOINTS,
+    SERVO_JOINTS,
+    SHORT_NAMES,
+    PidDrivesConfig,
+    ServoDrivesConfig,
+)
+from systems.arm_gravity import GravityFeedForward
 from systems.arm_ik import ArmIk, default_arm_ik
 from systems.arm_ik_system import ArmIkSystem, ArmIkSystemConfig, ArmWaypoint, ArmWaypoints
 from systems.arm_model import (
@@ -67,149 +63,26 @@ from systems.arm_model import (
     BlockConfig,
     block_on_table,
     build_arm_plant,
-    joint_to_servo_degrees,
-    load_kinematic_arm,
 )
 from systems.arm_pid import (
     PID_STATE_SIZE,
     JointPid,
-    PidConfig,
     QuadratureEncoder,
-    QuadratureEncoderConfig,
 )
-from systems.arm_servo import HobbyServo, ServoConfig, mg996r, sg90
-from systems.arm_stepper import COMMANDED_STEPS, BaseStepper, StepperConfig, steps_for_angle
-from systems.config import ConfigError, check_tree, require_non_negative, require_positive
+from systems.arm_servo import HobbyServo, ServoConfig
+from systems.arm_sketch import ServoSketch
+from systems.arm_stepper import COMMANDED_STEPS, BaseStepper, steps_for_angle
+from systems.config import ConfigError, check_tree, require_positive
 
 CONTROL_MODES = ("servo", "pid")
 # The viewer's camera (in the world, and where it looks): in front of the arm and to its right,
 # far enough back that the whole reach (0.345 m straight up) is in view.
 ARM_CAMERA = ((0.32, -0.38, 0.3), (0.1, 0.0, 0.1))
-# The revolute joints and the servo that drives each in servo mode (urdf/arm5.urdf).
-REVOLUTE_JOINTS = JOINT_NAMES[:4]
-SERVO_JOINTS = ("shoulder_pitch", "elbow_pitch", "wrist_roll", "gripper")
-GRIPPER = JOINT_NAMES.index("gripper")
-# The gripper SG90 turns a pinion that drives the jaw's rack: 180 servo degrees are the jaw's
-# 40 mm (urdf/arm5.urdf), so the pinion's radius is 40 mm / pi = 12.7 mm.
-GRIPPER_PINION_RADIUS_M = ARM_JOINT_SERVOS[GRIPPER].per_degree * 180.0 / math.pi
-# Configuration field names by joint.
-_SHORT = {"base_yaw": "base", "shoulder_pitch": "shoulder", "elbow_pitch": "elbow",
-          "wrist_roll": "wrist", "gripper": "gripper"}
 
 
 # --------------------------------------------------------------------------------------------
 # Configuration
 # --------------------------------------------------------------------------------------------
-
-@dataclass
-class ServoDrivesConfig:
-    """The open-loop drives: a servo per joint from the shoulder out, the stepper at the base."""
-
-    # reference/arm.md and urdf/arm5.urdf: MG996R at the shoulder and elbow, SG90 at the wrist
-    # and the gripper.
-    shoulder: ServoConfig = field(default_factory=mg996r)
-    elbow: ServoConfig = field(default_factory=mg996r)
-    wrist: ServoConfig = field(default_factory=sg90)
-    gripper: ServoConfig = field(default_factory=sg90)
-    base: StepperConfig = field(default_factory=StepperConfig)
-    # The fastest the sketch lets the base step (AccelStepper's setMaxSpeed): 800 pulses/s at
-    # 1/16 steps is 50 full steps/s, 15 rpm, the slow move tests/test_arm_stepper.py shows
-    # tracking under light load.
-    base_step_rate: float = 800.0
-    # Assumed (no datasheet gives it): a servo's motor rotor times its gear ratio squared, at
-    # the output. MG996R (shoulder, elbow): a ~20 mm can motor of about 0.25 g cm^2 through
-    # ~1:250 (about 15,000 rpm at the motor for the datasheet's 59 rpm at the horn) =
-    # 1.6e-3 kg m^2. SG90 (wrist, gripper): a ~12 mm motor of about 0.03 g cm^2 through ~1:130
-    # (13,000 rpm for 100 rpm) = 5e-5 kg m^2; on the jaw this is 5e-5 / (12.7 mm)^2 = 0.31 kg
-    # of rack inertia. Without it the SG90's back-EMF damping on the 10 g wrist and jaw is too
-    # stiff for the plant's explicit 1 ms actuation.
-    shoulder_reflected_inertia_kg_m2: float = 1.6e-3
-    elbow_reflected_inertia_kg_m2: float = 1.6e-3
-    wrist_reflected_inertia_kg_m2: float = 5.0e-5
-    gripper_reflected_inertia_kg_m2: float = 5.0e-5
-    # The turntable bearing's viscous friction (assumed greased; tests/test_arm_stepper.py).
-    base_bearing_damping_nm_s_per_rad: float = 5.0e-3
-
-    def check(self, path: str) -> None:
-        """Raises `ConfigError` for a negative inertia or damping or a bad step rate."""
-        require_positive(path, "base_step_rate", self.base_step_rate)
-        if self.base_step_rate > self.base.max_step_rate:
-            raise ConfigError(f"{path}.base_step_rate: {self.base_step_rate} pulses/s is above "
-                              f"the step clock's {self.base.max_step_rate:g}")
-        for name in ("shoulder_reflected_inertia_kg_m2", "elbow_reflected_inertia_kg_m2",
-                     "wrist_reflected_inertia_kg_m2", "gripper_reflected_inertia_kg_m2",
-                     "base_bearing_damping_nm_s_per_rad"):
-            require_non_negative(path, name, getattr(self, name))
-
-    def servo(self, joint: str) -> ServoConfig:
-        """The servo on a joint of `SERVO_JOINTS`."""
-        return getattr(self, _SHORT[joint])
-
-    def reflected_inertia(self, joint: str) -> float:
-        """The servo's motor and gears at a joint of `SERVO_JOINTS`, kg m^2 at the horn."""
-        return getattr(self, f"{_SHORT[joint]}_reflected_inertia_kg_m2")
-
-
-@dataclass
-class GearMotorConfig:
-    """The gear motor with an encoder that drives a joint in pid mode.
-
-    Defaults: the JGB37-520-class 12 V motor of systems/arm_pid.py and tests/test_arm_pid.py
-    (assumed numbers): 1:90, 2 N m at stall, 110 rpm at no load, rotor 1.0e-6 kg m^2.
-    """
-
-    stall_torque_nm: float = 2.0
-    no_load_speed_rad_per_s: float = 110.0 * 2.0 * math.pi / 60.0
-    rotor_inertia_kg_m2: float = 1.0e-6
-    gear_ratio: float = 90.0
-
-    def check(self, path: str) -> None:
-        """Raises `ConfigError` for a motor that cannot work."""
-        for name in ("stall_torque_nm", "no_load_speed_rad_per_s", "gear_ratio"):
-            require_positive(path, name, getattr(self, name))
-        require_non_negative(path, "rotor_inertia_kg_m2", self.rotor_inertia_kg_m2)
-
-    @property
-    def back_emf_damping_nm_s_per_rad(self) -> float:
-        """The straight torque-speed line's slope at the joint: stall torque / no-load speed."""
-        return self.stall_torque_nm / self.no_load_speed_rad_per_s
-
-    @property
-    def reflected_inertia_kg_m2(self) -> float:
-        """The rotor's inertia at the joint, rotor * ratio^2 (8.1e-3 kg m^2)."""
-        return self.rotor_inertia_kg_m2 * self.gear_ratio ** 2
-
-
-@dataclass
-class PidDrivesConfig:
-    """The closed-loop drives: encoder + the seed's PID + a gear motor per revolute joint."""
-
-    # The seed's PID(1.2, 0.01, 0.2) every 0.1 s on every joint (systems/arm_pid.py).
-    base: PidConfig = field(default_factory=PidConfig)
-    shoulder: PidConfig = field(default_factory=PidConfig)
-    elbow: PidConfig = field(default_factory=PidConfig)
-    wrist: PidConfig = field(default_factory=PidConfig)
-    encoder: QuadratureEncoderConfig = field(default_factory=QuadratureEncoderConfig)
-    motor: GearMotorConfig = field(default_factory=GearMotorConfig)
-    # The torque that holds the arm still at the encoder angles (from the URDF's masses),
-    # added to each PID's output: without it the seed's tiny Ki leaves the arm sagging.
-    gravity_feed_forward: bool = True
-    # The PIDs run this long after the IK in the same pass (see the module notes).
-    update_offset_sec: float = 0.001
-    # The jaw stays on its servo, as in servo mode.
-    gripper: ServoConfig = field(default_factory=sg90)
-    gripper_reflected_inertia_kg_m2: float = 5.0e-5
-
-    def check(self, path: str) -> None:
-        """Raises `ConfigError` for a negative offset or inertia."""
-        require_non_negative(path, "update_offset_sec", self.update_offset_sec)
-        require_non_negative(path, "gripper_reflected_inertia_kg_m2",
-                             self.gripper_reflected_inertia_kg_m2)
-
-    def pid(self, joint: str) -> PidConfig:
-        """The PID of a revolute joint."""
-        return getattr(self, _SHORT[joint])
-
 
 @dataclass
 class ArmConfig:
@@ -226,123 +99,6 @@ class ArmConfig:
     def check(self, path: str) -> None:
         """Raises `ConfigError` for a bad logging period (the parts check themselves)."""
         require_positive(path, "log_period_sec", self.log_period_sec)
-
-
-# --------------------------------------------------------------------------------------------
-# The sketch's glue: set-points to servo degrees and steps; gravity feed-forward
-# --------------------------------------------------------------------------------------------
-
-class ServoSketch(LeafSystem):
-    """The sketch between the IK and the actuators in servo mode.
-
-    ``servo.write(round(deg))`` for the shoulder, elbow, wrist and gripper servos, with the
-    degrees from `joint_to_servo_degrees` (the one servo mapping of botlab), and for the base
-    ``stepper.moveTo(steps)`` with the micro-step count nearest the angle and
-    ``stepper.setSpeed(distance / pass)``: the driver spreads each pass's steps over the pass
-    (at most ``max_step_rate``), so a moving set-point turns the base smoothly instead of in a
-    burst and a stop every pass. Bursts at the 10 Hz pass ring the lightly damped base near its
-    ~12 Hz torque-angle resonance until the rotor slips poles.
-
-    Input ports:
-        joint_setpoints: the plant's q (5 values).
-        base_commanded_steps (with a stepper): the driver's count (``currentPosition()``) as
-            read at the pass.
-
-    Output ports:
-        servo_commands_deg: whole degrees 0..180, one per servo joint.
-        base_target_steps (with a stepper): the driver's target, step pulses from home.
-        base_step_rate (with a stepper): step pulses per second for this pass.
-
-    No state: the outputs are functions of the inputs (and cached with them).
-    """
-
-    def __init__(self, servo_joints: tuple[str, ...] = SERVO_JOINTS,
-                 stepper: StepperConfig | None = None, pass_period_sec: float = 0.1,
-                 max_step_rate: float = 800.0, name: str = "servo_sketch"):
-        """Builds the sketch.
-
-        Args:
-            servo_joints: The joints with a servo, in the order of ``servo_commands_deg``.
-            stepper: The base stepper, or None when the base has no stepper.
-            pass_period_sec: How long one pass of the sketch's loop takes (the IK's period).
-            max_step_rate: The fastest step rate the sketch asks for, pulses/s.
-            name: Names the system.
-        """
-        super().__init__()
-        self.set_name(name)
-        self._stepper = stepper
-        self._pass_period_sec = pass_period_sec
-        self._max_step_rate = max_step_rate
-        self._setpoints_port = self.DeclareVectorInputPort("joint_setpoints", len(JOINT_NAMES))
-        self._servo_indices = [JOINT_NAMES.index(joint) for joint in servo_joints]
-        self.DeclareVectorOutputPort("servo_commands_deg", len(servo_joints),
-                                     self._calc_servo_commands,
-                                     prerequisites_of_calc={self._setpoints_port.ticket()})
-        if stepper is not None:
-            self._count_port = self.DeclareVectorInputPort("base_commanded_steps", 1)
-            self.DeclareVectorOutputPort("base_target_steps", 1, self._calc_base_steps,
-                                         prerequisites_of_calc={self._setpoints_port.ticket()})
-            self.DeclareVectorOutputPort("base_step_rate", 1, self._calc_base_rate,
-                                         prerequisites_of_calc={self._setpoints_port.ticket(),
-                                                                self._count_port.ticket()})
-
-    def _target_steps(self, context: Context) -> int:
-        q = self._setpoints_port.Eval(context)
-        return steps_for_angle(self._stepper, float(q[0]))
-
-    def _calc_servo_commands(self, context: Context, output: BasicVector) -> None:
-        q = self._setpoints_port.Eval(context)
-        commands = []
-        for index in self._servo_indices:
-            degrees = joint_to_servo_degrees(index, float(q[index]))
-            # Arduino's round(): half away from zero; the degrees are never negative.
-            commands.append(float(min(180, max(0, math.floor(degrees + 0.5)))))
-        output.SetFromVector(commands)
-
-    def _calc_base_steps(self, context: Context, output: BasicVector) -> None:
-        output.SetAtIndex(0, float(self._target_steps(context)))
-
-    def _calc_base_rate(self, context: Context, output: BasicVector) -> None:
-        distance = abs(self._target_steps(context) - self._count_port.Eval(context)[0])
-        output.SetAtIndex(0, min(self._max_step_rate, distance / self._pass_period_sec))
-
-
-class GravityFeedForward(LeafSystem):
-    """The torques that hold the arm still at the angles its encoders read.
-
-    What a sketch with the arm's masses would add to its PIDs: minus the gravity generalized
-    forces of urdf/arm5.urdf at the encoder angles (the jaw taken at ``jaw_gap_m``; a block in
-    the gripper is not known to the sketch).
-
-    Input ports:
-        encoder_counts: the four revolute joints' counters, in joint order.
-
-    Output ports:
-        holding_torque_nm: N m for the four revolute joints.
-    """
-
-    def __init__(self, encoder: QuadratureEncoderConfig, jaw_gap_m: float = 0.02,
-                 name: str = "gravity_feed_forward"):
-        super().__init__()
-        self.set_name(name)
-        self._arm = load_kinematic_arm()
-        self._context = self._arm.plant.CreateDefaultContext()
-        self._rad_per_count = 2.0 * math.pi / encoder.counts_per_rev
-        self._jaw_gap_m = jaw_gap_m
-        self._counts_port = self.DeclareVectorInputPort("encoder_counts", len(REVOLUTE_JOINTS))
-        self.DeclareVectorOutputPort("holding_torque_nm", len(REVOLUTE_JOINTS),
-                                     self._calc_holding_torque,
-                                     prerequisites_of_calc={self._counts_port.ticket()})
-
-    def holding_torque(self, q: np.ndarray) -> np.ndarray:
-        """Minus the gravity forces on the revolute joints at q (the arm's 5 values)."""
-        plant = self._arm.plant
-        plant.SetPositions(self._context, q)
-        return -plant.CalcGravityGeneralizedForces(self._context)[:len(REVOLUTE_JOINTS)]
-
-    def _calc_holding_torque(self, context: Context, output: BasicVector) -> None:
-        angles = np.asarray(self._counts_port.Eval(context)) * self._rad_per_count
-        output.SetFromVector(self.holding_torque(np.append(angles, self._jaw_gap_m)))
 
 
 # --------------------------------------------------------------------------------------------
@@ -526,7 +282,7 @@ def build_arm_diagram(config: ArmConfig | None = None, control: str = "servo",
                 servo_config = drives.servo(name)
                 servo = builder.AddSystem(HobbyServo(servo_config, mounting.servo_zero_deg,
                                                      mounting.direction,
-                                                     name=f"{_SHORT[name]}_servo"))
+                                                     name=f"{SHORT_NAMES[name]}_servo"))
                 builder.Connect(joint_state(name), servo.GetInputPort("joint_state"))
                 builder.Connect(servo.GetOutputPort("joint_torque"),
                                 torques.get_input_port(index))

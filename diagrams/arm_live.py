@@ -22,7 +22,6 @@ from pydrake.systems.framework import DiagramBuilder
 
 from diagrams.arm import (
     ARM_CAMERA,
-    GRIPPER,
     ArmConfig,
     ArmRun,
     arm_frame_period_sec,
@@ -30,6 +29,7 @@ from diagrams.arm import (
     run_arm_simulator,
 )
 from diagrams.viewer import advance_live, end_button
+from systems.arm_drives import GRIPPER
 from systems.arm_ik_system import ArmWaypoint, ArmWaypoints
 from systems.live_target import LiveTarget
 

@@ -56,7 +56,8 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.analysis import DiscreteTimeApproximation, Simulator
 from pydrake.systems.primitives import Linearize, LinearSystem
 
-from diagrams.arm import REVOLUTE_JOINTS, ArmConfig, PidDrivesConfig, build_arm_diagram
+from diagrams.arm import ArmConfig, build_arm_diagram
+from systems.arm_drives import REVOLUTE_JOINTS, PidDrivesConfig
 from systems.arm_model import ARM_URDF, BASE_FRAME, JOINT_NAMES
 from systems.arm_pid import PidConfig
 
@@ -217,7 +218,7 @@ def _linearized_plant(pose_q, motor) -> tuple[MultibodyPlant, LinearSystem, np.n
 
 def _feed_forward_jacobian(pose_q) -> np.ndarray:
     """d(holding torque)/dq of the revolute joints at the pose (central differences)."""
-    from diagrams.arm import GravityFeedForward
+    from systems.arm_gravity import GravityFeedForward
     from systems.arm_pid import QuadratureEncoderConfig
 
     feed = GravityFeedForward(QuadratureEncoderConfig())

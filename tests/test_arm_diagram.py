@@ -10,23 +10,17 @@ import math
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
 
 from diagrams.arm import (
-    GRIPPER_PINION_RADIUS_M,
     ArmConfig,
-    GearMotorConfig,
-    GravityFeedForward,
-    ServoSketch,
     build_arm_diagram,
     pick_and_place_waypoints,
     run_pick_and_place,
 )
 from diagrams.arm_move_cli import DEFAULT_WAYPOINTS, load_waypoints
+from systems.arm_drives import GRIPPER_PINION_RADIUS_M, GearMotorConfig
 from systems.arm_ik import default_arm_ik
-from systems.arm_model import ArmPlantConfig, build_arm_plant
-from systems.arm_pid import QuadratureEncoderConfig
-from systems.arm_stepper import StepperConfig
+from systems.arm_model import ArmPlantConfig
 from systems.config import ConfigError, load_config
 
 
@@ -109,41 +103,6 @@ def test_a_target_on_the_exported_port_is_reached():
     # Whole servo degrees and the MG996R's sag: within a few millimetres.
     assert np.linalg.norm(tool - target) < 0.008
     assert diagram.GetOutputPort("unreachable").Eval(context)[0] == 0.0
-
-
-def test_servo_sketch_writes_whole_degrees_and_spreads_the_base_steps():
-    stepper = StepperConfig()
-    sketch = ServoSketch(stepper=stepper, pass_period_sec=0.1, max_step_rate=800.0)
-    context = sketch.CreateDefaultContext()
-    # Shoulder 20.5 deg forward is servo 69.5 deg (mounted mirror-wise): rounded half up to 70.
-    q = [math.radians(10.0), math.radians(20.5), math.radians(-30.4), 0.0, 0.04]
-    sketch.GetInputPort("joint_setpoints").FixValue(context, q)
-    sketch.GetInputPort("base_commanded_steps").FixValue(context, [0.0])
-    np.testing.assert_array_equal(sketch.GetOutputPort("servo_commands_deg").Eval(context),
-                                  [70.0, 60.0, 90.0, 180.0])
-    # 10 deg at 1/16 steps is 89 pulses: spread over the 0.1 s pass is 890 pulses/s, above the
-    # sketch's 800, so 800; 10 pulses to go is 100 pulses/s.
-    assert sketch.GetOutputPort("base_target_steps").Eval(context)[0] == 89.0
-    assert sketch.GetOutputPort("base_step_rate").Eval(context)[0] == 800.0
-    sketch.GetInputPort("base_commanded_steps").FixValue(context, [79.0])
-    assert sketch.GetOutputPort("base_step_rate").Eval(context)[0] == pytest.approx(100.0)
-
-
-def test_gravity_feed_forward_is_minus_the_plants_gravity_at_the_encoder_angles():
-    encoder = QuadratureEncoderConfig()
-    feed = GravityFeedForward(encoder)
-    context = feed.CreateDefaultContext()
-    counts = [0.0, 300.0, 400.0, 0.0]  # shoulder 45 deg, elbow 60 deg
-    feed.GetInputPort("encoder_counts").FixValue(context, counts)
-    builder = DiagramBuilder()
-    model, _ = build_arm_plant(builder, ArmPlantConfig(time_step_sec=0.0))
-    plant_context = model.plant.CreateDefaultContext()
-    model.plant.SetPositions(plant_context, [0.0, math.pi / 4, math.pi / 3, 0.0, 0.02])
-    gravity = model.plant.CalcGravityGeneralizedForces(plant_context)
-    np.testing.assert_allclose(feed.GetOutputPort("holding_torque_nm").Eval(context),
-                               -gravity[:4], atol=1e-12)
-    # Gravity pulls the arm on forward with 0.17 N m at this reach; the shoulder holds it back.
-    assert gravity[1] == pytest.approx(0.172, abs=0.002)
 
 
 def test_drives_put_their_motors_into_the_plant():

@@ -14,7 +14,6 @@ import pytest
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
-from diagrams.arm import GearMotorConfig, PidDrivesConfig
 from diagrams.arm_stability import (
     REACH_POSE_Q,
     arm_loop_model,
@@ -28,6 +27,7 @@ from diagrams.arm_stability import (
     welded_jaw_urdf,
     zn_classic_gains,
 )
+from systems.arm_drives import GearMotorConfig, PidDrivesConfig
 from systems.arm_model import load_kinematic_arm
 from systems.arm_pid import PidConfig
 
