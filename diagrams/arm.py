@@ -195,7 +195,8 @@ def build_arm_diagram(config: ArmConfig | None = None, control: str = "servo",
         meshcat: An optional Meshcat to draw the arm in.
 
     Returns:
-        The diagram (exported ports: ``target_m`` input in target mode; outputs
+        The diagram (exported ports: ``target_m`` and ``gripper_gap_m`` (optional) inputs in
+        target mode; outputs
         ``joint_setpoints``, ``arm_state``, ``block_state`` if there is a block, ``unreachable``
         with IK) and its handles. Call ``handles.initialize(context, q0)`` before simulating.
 
@@ -237,6 +238,7 @@ def build_arm_diagram(config: ArmConfig | None = None, control: str = "servo",
         setpoints = ik_system.GetOutputPort("joint_setpoints")
         if waypoints is None:
             builder.ExportInput(ik_system.GetInputPort("target_m"), "target_m")
+            builder.ExportInput(ik_system.GetInputPort("gripper_gap_m"), "gripper_gap_m")
         builder.ExportOutput(ik_system.GetOutputPort("unreachable"), "unreachable")
 
     torques = builder.AddNamedSystem("joint_torques", Multiplexer([1] * nq))

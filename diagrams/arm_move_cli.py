@@ -17,12 +17,13 @@ and writes to the output directory (default botlab_output/arm):
 - ``arm_move_<control>_summary.json``: the summary;
 - ``arm_move_<control>_replay.html``: a self-contained replay (unless ``--no-replay``).
 
-``--view`` opens a Meshcat page instead (it prints the URL) with sliders for the tool's target,
-and runs in real time, the IK following the sliders, until ``--duration`` (default 600 s), the
-page's End run (Esc) or Ctrl-C (see diagrams/arm_live.py). The arm starts at rest at the
-script's first waypoint, with no block. The files are named ``arm_live_<control>...``, and
-``arm_live_<control>_session.yaml`` is the targets given, as a script that replays the session
-with ``--waypoints``.
+``--view`` opens a Meshcat page instead (it prints the URL) with sliders for the tool's target
+and a button for the gripper, and runs in real time, the IK following the sliders, until
+``--duration`` (default 600 s), the page's End run (Esc) or Ctrl-C (see diagrams/arm_live.py).
+The arm starts at rest at the script's first waypoint, with the script's block on the table;
+the summary says whether the block was picked and set down at the script's goal. The files
+are named ``arm_live_<control>...``, and ``arm_live_<control>_session.yaml`` is the targets and
+gripper commands given, as a script that replays the session with ``--waypoints``.
 
 Exit status: 0 when the script's block was picked and placed within 5 mm of its goal (or the
 script has no block, or the run was live), 1 when not, 2 for bad input (with a one-line message).
@@ -104,12 +105,12 @@ def run_move(args) -> int:
         raise ValueError(f"unknown --control {args.control!r}; choose servo or pid")
     waypoints = load_waypoints(args.waypoints)
     config = load_config(ArmConfig, filename=args.config) if args.config else ArmConfig()
-    start_q = start_pose(waypoints)  # an unreachable start is bad input: say so before running
+    start_pose(waypoints)  # an unreachable start is bad input: say so before running
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ValueError(f"--duration must be a positive number of seconds, got "
                          f"{args.duration:g}")
     if args.view:
-        run = _run_live(args, config, start_q)
+        run = _run_live(args, config, waypoints)
     else:
         if not args.json:
             seconds = args.duration if args.duration is not None else waypoints.end_sec + 0.5
@@ -127,11 +128,11 @@ def run_move(args) -> int:
             print(f"run ended ({run.summary['ended_by']}) at {run.summary['ended_at_s']:.2f} s")
         print(f"\nwrote {', '.join(path.name for path in written)} to {out}/")
     grasp = run.summary.get("grasp") or {}
-    return 0 if not grasp or grasp.get("success") else 1
+    return 0 if args.view or not grasp or grasp.get("success") else 1
 
 
-def _run_live(args, config: ArmConfig, start_q: np.ndarray) -> ArmRun:
-    """``--view``: the page's sliders drive the target in real time."""
+def _run_live(args, config: ArmConfig, scene: ArmWaypoints) -> ArmRun:
+    """``--view``: the page's sliders and button drive the arm in real time."""
     from diagrams.arm_live import simulate_arm_live
     from diagrams.viewer import live_meshcat
 
@@ -139,9 +140,10 @@ def _run_live(args, config: ArmConfig, start_q: np.ndarray) -> ArmRun:
     meshcat = live_meshcat()
     print(f"Meshcat: open {meshcat.web_url()}\n  the arm runs in real time for up to "
           f"{duration:g} s under {args.control} control: the Target sliders (or W/S, A/D, "
-          f"R/F) move the tool, the marker turns red out of reach, Esc (End run) or Ctrl-C "
-          f"ends the run", file=sys.stderr if args.json else sys.stdout, flush=True)
-    return simulate_arm_live(meshcat, start_q, args.control, config, duration_sec=duration,
+          f"R/F) move the tool, the marker turns red out of reach, G opens and closes the "
+          f"gripper, Esc (End run) or Ctrl-C ends the run",
+          file=sys.stderr if args.json else sys.stdout, flush=True)
+    return simulate_arm_live(meshcat, scene, args.control, config, duration_sec=duration,
                              replay=not args.no_replay, progress=not args.json)
 
 

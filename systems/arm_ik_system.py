@@ -16,10 +16,12 @@ limits, a position constraint, SNOPT), and the system holds its answer between s
   about the shoulder, or beyond a joint limit) keeps the last reachable set-point and raises the
   ``unreachable`` flag until a reachable target comes; the flag is an output, and the state says
   how far the nearest point found was from the target.
-- **Targets.** Either an input port (``target_m``: x, y, z of the tool point in the arm's base
-  frame, metres) or an `ArmWaypoints` script: time-stamped targets, linearly interpolated in
-  time, each with a gripper command (``open`` / ``closed``) that holds from its time on.
-  A target that is not three finite numbers raises ValueError naming the port.
+- **Targets.** Either input ports (``target_m``: x, y, z of the tool point in the arm's base
+  frame, metres; and, optionally connected, ``gripper_gap_m``: the jaw gap to set, which an
+  unconnected port leaves where it was) or an `ArmWaypoints` script: time-stamped targets,
+  linearly interpolated in time, each with a gripper command (``open`` / ``closed``) that holds
+  from its time on. A target that is not three finite numbers raises ValueError naming the
+  port.
 
 Units: the set-points are the plant's q (rad for the revolute joints, m for the gripper jaw gap),
 in the order of the arm's joints (`systems.arm_model.JOINT_NAMES` for urdf/arm5.urdf).
@@ -187,6 +189,7 @@ class ArmIkSystem(LeafSystem):
 
     Input ports (only without waypoints):
         target_m: (x, y, z) of the tool point in the base frame, m.
+        gripper_gap_m (for an arm with the arm5 gripper): the jaw gap set-point, m; optional.
 
     Output ports:
         joint_setpoints: the plant's q to aim for (nq values: rad, m for the gripper).
@@ -239,6 +242,8 @@ class ArmIkSystem(LeafSystem):
             "gripper" in names and set(JOINT_NAMES) <= set(names)) else None
         self._target_port = (self.DeclareVectorInputPort("target_m", 3)
                              if waypoints is None else None)
+        self._gap_port = (self.DeclareVectorInputPort("gripper_gap_m", 1)
+                          if waypoints is None and self._gripper_index is not None else None)
         n = self._nq
         self._target_slice = slice(n, n + 3)
         self._flag_index, self._error_index, self._solves_index = n + 3, n + 4, n + 5
@@ -291,7 +296,13 @@ class ArmIkSystem(LeafSystem):
         if not np.all(np.isfinite(target)):
             raise ValueError(f"{self.get_name()} target_m input: {target.tolist()} is not "
                              "three finite numbers (x, y, z in metres)")
-        return target, None
+        if self._gap_port is None or not self._gap_port.HasValue(context):
+            return target, None
+        gap = float(self._gap_port.Eval(context)[0])
+        if not (math.isfinite(gap) and gap >= 0.0):
+            raise ValueError(f"{self.get_name()} gripper_gap_m input: {gap} is not a jaw gap "
+                             "of 0 m or more")
+        return target, gap
 
     def _solve(self, context: Context, discrete_state: DiscreteValues) -> None:
         state = context.get_discrete_state_vector().CopyToVector()

@@ -192,6 +192,24 @@ def test_a_target_that_is_not_finite_raises_naming_the_port(bad):
         simulator.Initialize()
 
 
+def test_the_gripper_port_sets_the_jaw_without_a_new_solve_and_rejects_a_negative_gap():
+    system = ArmIkSystem()
+    simulator = Simulator(system)
+    context = system.GetMyContextFromRoot(simulator.get_mutable_context())
+    system.GetInputPort("target_m").FixValue(context, circle(0.0))
+    # Unconnected, the jaw keeps the initial pose's gap (the candle pose: 0).
+    simulator.Initialize()
+    assert read(simulator, system)[0][GRIPPER] == 0.0
+    system.GetInputPort("gripper_gap_m").FixValue(context, [0.03])
+    simulator.AdvanceTo(PERIOD + 0.05)
+    setpoints, _, state = read(simulator, system)
+    assert setpoints[GRIPPER] == 0.03
+    assert state[-1] == 1  # the target did not move: no second solve for the jaw
+    system.GetInputPort("gripper_gap_m").FixValue(context, [-0.01])
+    with pytest.raises(ValueError, match="gripper_gap_m input: -0.01 is not a jaw gap"):
+        simulator.AdvanceTo(2 * PERIOD + 0.05)
+
+
 def test_an_unconnected_target_port_is_a_clear_error():
     simulator = Simulator(ArmIkSystem())
     with pytest.raises(ValueError, match="target_m input is not connected"):

@@ -1,9 +1,12 @@
-"""The arm, live: the page's target sliders move the tool, a session replays, and it ends cleanly.
+"""The arm, live: the page's sliders move the tool, its button works the gripper, a session
+replays, and a run ends cleanly.
 
 The sliders are moved through Meshcat's own API (`SetSliderValue`, what a browser's drag
-arrives as), between the simulator's frames, as a user's drag arrives between them.
+arrives as) and the button clicked as a browser clicks it (`press_button`), between the
+simulator's frames, as a user's input arrives between them.
 """
 
+import dataclasses
 
 import numpy as np
 import pytest
@@ -11,34 +14,41 @@ import pytest
 from diagrams.arm import pick_and_place_waypoints, simulate_arm, start_pose
 from diagrams.arm_live import session_waypoints, simulate_arm_live
 from diagrams.arm_move_cli import write_arm_run
-from diagrams.viewer import external_scripts, recording_meshcat
+from diagrams.viewer import external_scripts, press_button, recording_meshcat
 from systems.arm_ik_system import ArmWaypoints
 from systems.config import load_config
-from systems.live_target import MARKER_PATH, TARGET_SLIDERS, LiveTarget
+from systems.live_target import GRIPPER_BUTTON_LABEL, MARKER_PATH, TARGET_SLIDERS, LiveTarget
 from tests.rigs import end_run_clicked_every, interrupted_live_cli
 
 X, Y, Z = (slider.label for slider in TARGET_SLIDERS)
+GRIPPER = "gripper"
+# The example script's scene: the arm above the block (196 mm out, 100 mm to the right, 80 mm
+# up), the block on the table. Without the block the arm simulates three times as fast.
+SCENE = pick_and_place_waypoints()
+EMPTY_TABLE = dataclasses.replace(SCENE, block_start=[], block_goal=[])
 
 
 @pytest.fixture(scope="module")
 def start_q():
-    # The example script's first waypoint: 196 mm out, 100 mm to the right, 80 mm up.
-    return start_pose(pick_and_place_waypoints())
+    return start_pose(SCENE)
 
 
-def live_session(start_q, moves, duration_sec, control="servo"):
-    """A live run on a fresh page, with ``moves`` = [(time, slider, mm)] applied at the first
-    frame at or after each time."""
+def live_session(moves, duration_sec, control="servo", scene=EMPTY_TABLE):
+    """A live run on a fresh page, with ``moves`` = [(time, slider, mm)] or [(time, GRIPPER,
+    None)] (a click of the gripper button) applied at the first frame at or after each time."""
     meshcat = recording_meshcat()
-    pending = sorted(moves)
+    pending = sorted(moves, key=lambda move: move[0])
 
-    def drag(t):
+    def act(t):
         while pending and t >= pending[0][0] - 1e-9:
             _, label, value = pending.pop(0)
-            meshcat.SetSliderValue(label, value)
+            if label == GRIPPER:
+                press_button(meshcat, GRIPPER_BUTTON_LABEL)
+            else:
+                meshcat.SetSliderValue(label, value)
 
-    run = simulate_arm_live(meshcat, start_q, control, duration_sec=duration_sec,
-                            realtime_rate=0.0, replay=False, on_chunk=drag)
+    run = simulate_arm_live(meshcat, scene, control, duration_sec=duration_sec,
+                            realtime_rate=0.0, replay=False, on_chunk=act)
     return run, meshcat
 
 
@@ -47,12 +57,12 @@ def sample(table, column, t_sec):
 
 
 @pytest.fixture(scope="module")
-def left_then_up(start_q):
+def left_then_up():
     # 150 mm to the left at 0.5 s, then 70 mm up at 2.0 s; 3.5 s in all.
-    return live_session(start_q, [(0.5, Y, 50.0), (2.0, Z, 150.0)], 3.5)
+    return live_session([(0.5, Y, 50.0), (2.0, Z, 150.0)], 3.5)
 
 
-def test_the_sliders_start_at_the_tool_and_the_marker_is_on_the_page(start_q, left_then_up):
+def test_the_sliders_start_at_the_tool_and_the_marker_is_on_the_page(left_then_up):
     run, meshcat = left_then_up
     table = run.table
     # Rounded to the sliders' 2 mm steps.
@@ -101,9 +111,9 @@ def test_a_live_session_replays_exactly_from_its_script(start_q, left_then_up):
         np.testing.assert_array_equal(replayed.table[column], live.table[column])
 
 
-def test_a_target_out_of_reach_holds_the_arm_and_raises_the_flag(start_q):
+def test_a_target_out_of_reach_holds_the_arm_and_raises_the_flag():
     # 280 mm straight out at table height is beyond the 275 mm from the shoulder.
-    run, _ = live_session(start_q, [(0.3, X, 300.0)], 1.5, control="pid")
+    run, _ = live_session([(0.3, X, 300.0)], 1.5, control="pid")
     table = run.table
     assert sample(table, "unreachable", 1.5) == 1.0
     assert run.summary["unreachable_samples"] > 50
@@ -117,11 +127,14 @@ def test_session_waypoints_put_each_target_half_a_pass_before_its_pass():
     solves = np.where(t < 0.2 - 1e-9, 1.0, 2.0)
     table = {"t": t, "ik_solves": solves, "target_x_m": np.full_like(t, 0.2),
              "target_y_m": np.where(solves > 1, 0.05, 0.0), "target_z_m": np.full_like(t, 0.1)}
-    script = session_waypoints(table, 0.1, 0.0, 0.04)
-    assert [w.time_sec for w in script.waypoints] == pytest.approx([0.0, 0.15])
+    table["setpoint_gripper"] = np.where(t < 0.4 - 1e-9, 0.04, 0.0)
+    script = session_waypoints(table, 0.1, 0.0, EMPTY_TABLE)
+    assert [w.time_sec for w in script.waypoints] == pytest.approx([0.0, 0.15, 0.35])
     assert script.waypoints[1].position_m == pytest.approx([0.2, 0.05, 0.1])
+    assert [w.gripper for w in script.waypoints] == ["open", "open", "closed"]
     assert script.target_at(0.1).tolist() == [0.2, 0.0, 0.1]
     assert script.target_at(0.2).tolist() == [0.2, 0.05, 0.1]
+    assert script.gripper_at(0.3) == "open" and script.gripper_at(0.4) == "closed"
 
 
 def test_the_live_target_rejects_bad_input():
@@ -133,13 +146,13 @@ def test_the_live_target_rejects_bad_input():
     with pytest.raises(ValueError, match="less than the pass period"):
         LiveTarget(meshcat, [0.2, 0.0, 0.1], RigidTransform(), 0.1, 0.0, 0.1)
     with pytest.raises(ValueError, match="positive number of seconds"):
-        simulate_arm_live(meshcat, np.zeros(5), duration_sec=0.0)
+        simulate_arm_live(meshcat, SCENE, duration_sec=0.0)
 
 
-def test_the_end_button_ends_a_real_time_run_and_the_files_are_written(start_q, tmp_path):
+def test_the_end_button_ends_a_real_time_run_and_the_files_are_written(tmp_path):
     meshcat = recording_meshcat()
     with end_run_clicked_every(meshcat, 0.5):
-        run = simulate_arm_live(meshcat, start_q, "pid", duration_sec=30.0)
+        run = simulate_arm_live(meshcat, EMPTY_TABLE, "pid", duration_sec=30.0)
     summary = run.summary
     assert summary["ended_by"] == "button"
     assert 0.0 < summary["ended_at_s"] < 30.0
@@ -167,3 +180,40 @@ def test_ctrl_c_ends_a_live_cli_run_and_the_files_are_written(tmp_path):
     assert len(rows) - 1 == round(summary["ended_at_s"] / 0.01) + 1
     assert (out / "arm_live_pid_replay.html").is_file()
     assert (out / "arm_live_pid_session.yaml").is_file()
+
+
+@pytest.fixture(scope="module")
+def picked(start_q):
+    # From above the block: down to the grasp height, close, lift; then down again and open.
+    grasp_mm = 24.0
+    return live_session([(0.3, Z, grasp_mm), (1.6, GRIPPER, None), (2.4, Z, 100.0),
+                         (3.6, Z, grasp_mm + 2.0), (4.8, GRIPPER, None), (5.4, Z, 80.0)],
+                        6.5, scene=SCENE)
+
+
+def test_the_gripper_button_closes_on_the_block_and_the_arm_lifts_it(picked):
+    run = picked[0]
+    table = run.table
+    rest_z = sample(table, "block_z_m", 0.0)
+    carried, end = sample(table, "block_z_m", 3.5), sample(table, "block_z_m", 6.5)
+    print(f"\nblock z: rest {rest_z * 1e3:.1f} mm, carried {carried * 1e3:.1f} mm, end "
+          f"{end * 1e3:.1f} mm; grasp {run.summary['grasp']}")
+    # The click at 1.6 s closes the jaws at the 1.7 s pass; the next opens them.
+    assert sample(table, "setpoint_gripper", 1.65) == pytest.approx(SCENE.open_gap_m)
+    assert sample(table, "setpoint_gripper", 1.75) == SCENE.closed_gap_m
+    assert sample(table, "setpoint_gripper", 5.0) == pytest.approx(SCENE.open_gap_m)
+    # Carried 5 cm up, then set down where it was picked and let go.
+    assert sample(table, "block_z_m", 3.5) > rest_z + 0.05
+    grasp = run.summary["grasp"]
+    assert grasp["lifted"] and grasp["set_down"]
+    assert abs(grasp["final_block_z_m"] - rest_z) < 0.002
+
+
+def test_a_live_pick_replays_exactly_from_its_script(start_q, picked):
+    live = picked[0]
+    script = live.extra["session"]
+    assert [w.gripper for w in script.waypoints].count("closed") >= 1
+    assert script.block_start == SCENE.block_start
+    replayed = simulate_arm(script, "servo", duration_sec=6.5, start_q=start_q)
+    for column in ("q_shoulder_pitch", "q_gripper", "block_x_m", "block_z_m"):
+        np.testing.assert_array_equal(replayed.table[column], live.table[column])

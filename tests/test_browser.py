@@ -103,9 +103,9 @@ def test_the_live_page_draws_the_robot_and_shows_the_remote(tmp_path):
 
 
 def test_the_live_arm_page_draws_the_arm_and_its_target_and_shows_the_sliders(tmp_path):
-    from diagrams.arm import pick_and_place_waypoints, start_pose
+    from diagrams.arm import pick_and_place_waypoints
     from diagrams.arm_live import simulate_arm_live
-    from systems.live_target import TARGET_SLIDERS
+    from systems.live_target import GRIPPER_BUTTON_LABEL, TARGET_SLIDERS
 
     meshcat = recording_meshcat()
     meshcat.SetProperty("/Axes", "visible", False)
@@ -123,11 +123,11 @@ def test_the_live_arm_page_draws_the_arm_and_its_target_and_shows_the_sliders(tm
         seen["without"] = arm_pixels(screenshot(url, tmp_path / "arm_hidden.png", wait_ms=2000,
                                                 **WINDOW))
 
-    simulate_arm_live(meshcat, start_pose(pick_and_place_waypoints()), duration_sec=0.08,
+    simulate_arm_live(meshcat, pick_and_place_waypoints(), duration_sec=0.08,
                       realtime_rate=0.0, replay=False, on_chunk=look)
     print("live arm pixels", seen["with"], "hidden", seen["without"])
-    for slider in TARGET_SLIDERS:
-        assert slider.label in seen["dom"]
+    for label in (*(slider.label for slider in TARGET_SLIDERS), GRIPPER_BUTTON_LABEL):
+        assert label in seen["dom"]
     assert seen["with"]["blue"] > 200 and seen["with"]["green"] > 20
     assert seen["without"]["blue"] < 5 and seen["without"]["green"] < 5
 
