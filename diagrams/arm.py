@@ -55,23 +55,17 @@ from systems.arm_drives import (
 from systems.arm_gravity import GravityFeedForward
 from systems.arm_ik import ArmIk, default_arm_ik
 from systems.arm_ik_system import ArmIkSystem, ArmIkSystemConfig, ArmWaypoint, ArmWaypoints
-from systems.arm_model import (
-    ARM_JOINT_SERVOS,
-    JOINT_NAMES,
-    ArmModel,
-    ArmPlantConfig,
-    BlockConfig,
-    block_on_table,
-    build_arm_plant,
-)
+from systems.arm_model import ArmModel, ArmPlantConfig, BlockConfig, block_on_table, build_arm_plant
 from systems.arm_pid import (
     PID_STATE_SIZE,
     JointPid,
     QuadratureEncoder,
 )
 from systems.arm_servo import HobbyServo, ServoConfig
+from systems.arm_servo_mounting import ARM_JOINT_SERVOS
 from systems.arm_sketch import ServoSketch
 from systems.arm_stepper import COMMANDED_STEPS, BaseStepper, steps_for_angle
+from systems.arm_urdf import JOINT_NAMES
 from systems.config import ConfigError, check_tree, require_positive
 
 CONTROL_MODES = ("servo", "pid")

@@ -32,16 +32,9 @@ import numpy as np
 from pydrake.math import RollPitchYaw
 
 from systems.arm_ik import IK_METHODS, ArmIk, default_arm_ik
-from systems.arm_model import (
-    ARM_URDF,
-    BASE_FRAME,
-    JOINT_NAMES,
-    TOOL_FRAME,
-    KinematicArm,
-    MeshSkippedWarning,
-    load_kinematic_arm,
-    q_to_servo_degrees,
-)
+from systems.arm_kinematics import KinematicArm, load_kinematic_arm
+from systems.arm_servo_mounting import q_to_servo_degrees
+from systems.arm_urdf import ARM_URDF, BASE_FRAME, JOINT_NAMES, TOOL_FRAME, MeshSkippedWarning
 
 
 def _numbers(texts: list[str], what: str) -> list[float]:

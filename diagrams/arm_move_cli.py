@@ -51,7 +51,7 @@ from diagrams.arm import (  # noqa: E402
     start_pose,
 )
 from systems.arm_ik_system import ArmWaypoints  # noqa: E402
-from systems.arm_model import JOINT_NAMES  # noqa: E402
+from systems.arm_urdf import JOINT_NAMES  # noqa: E402
 from systems.config import dump_config, load_config  # noqa: E402
 
 DEFAULT_WAYPOINTS = Path(__file__).resolve().parent.parent / "notebooks" / \

@@ -58,8 +58,8 @@ from pydrake.systems.primitives import Linearize, LinearSystem
 
 from diagrams.arm import ArmConfig, build_arm_diagram
 from systems.arm_drives import REVOLUTE_JOINTS, PidDrivesConfig
-from systems.arm_model import ARM_URDF, BASE_FRAME, JOINT_NAMES
 from systems.arm_pid import PidConfig
+from systems.arm_urdf import ARM_URDF, BASE_FRAME, JOINT_NAMES
 
 # The pose of the margins: base straight ahead, shoulder 45 deg and elbow 60 deg forward (the
 # tool 0.24 m out, 0.10 m above the table: the carry height of the pick and place), wrist level,

@@ -21,10 +21,11 @@ urdf/arm5.urdf gives its joints no damping ("the actuator models own the gearbox
 import math
 from dataclasses import dataclass, field
 
-from systems.arm_model import ARM_JOINT_SERVOS, JOINT_NAMES
 from systems.arm_pid import PidConfig, QuadratureEncoderConfig
 from systems.arm_servo import ServoConfig, mg996r, sg90
+from systems.arm_servo_mounting import ARM_JOINT_SERVOS
 from systems.arm_stepper import StepperConfig
+from systems.arm_urdf import JOINT_NAMES
 from systems.config import ConfigError, require_non_negative, require_positive
 
 # The revolute joints and the servo that drives each in servo mode (urdf/arm5.urdf).

@@ -6,7 +6,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from systems.arm_drives import REVOLUTE_JOINTS
-from systems.arm_model import load_kinematic_arm
+from systems.arm_kinematics import load_kinematic_arm
 from systems.arm_pid import QuadratureEncoderConfig
 
 

@@ -56,7 +56,8 @@ from pydrake.solvers import (
     SolverOptions,
 )
 
-from systems.arm_model import JOINT_NAMES, ArmParameters, KinematicArm, load_kinematic_arm
+from systems.arm_kinematics import KinematicArm, load_kinematic_arm
+from systems.arm_urdf import JOINT_NAMES, ArmParameters
 
 IK_METHODS = ("geometric", "dls", "diffik", "drake", "gradient", "newton")
 

@@ -24,7 +24,7 @@ limits, a position constraint, SNOPT), and the system holds its answer between s
   port.
 
 Units: the set-points are the plant's q (rad for the revolute joints, m for the gripper jaw gap),
-in the order of the arm's joints (`systems.arm_model.JOINT_NAMES` for urdf/arm5.urdf).
+in the order of the arm's joints (`systems.arm_urdf.JOINT_NAMES` for urdf/arm5.urdf).
 """
 
 import math
@@ -34,7 +34,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
 from systems.arm_ik import ArmIk, default_arm_ik
-from systems.arm_model import BASE_FRAME, JOINT_NAMES
+from systems.arm_urdf import BASE_FRAME, JOINT_NAMES
 from systems.config import ConfigError, field_path, require_non_negative, require_positive
 
 GRIPPER_COMMANDS = ("open", "closed")

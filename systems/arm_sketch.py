@@ -10,8 +10,9 @@ import math
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from systems.arm_drives import SERVO_JOINTS
-from systems.arm_model import JOINT_NAMES, joint_to_servo_degrees
+from systems.arm_servo_mounting import joint_to_servo_degrees
 from systems.arm_stepper import StepperConfig, steps_for_angle
+from systems.arm_urdf import JOINT_NAMES
 
 
 class ServoSketch(LeafSystem):

@@ -14,7 +14,8 @@ from systems.arm_dh import (
     dh_transform,
 )
 from systems.arm_ik import two_link_ik
-from systems.arm_model import JOINT_NAMES, arm_parameters, load_kinematic_arm
+from systems.arm_kinematics import load_kinematic_arm
+from systems.arm_urdf import JOINT_NAMES, arm_parameters
 from systems.config import ConfigError
 
 

@@ -17,8 +17,8 @@ from systems.arm_ik import (
     solve_ik,
     two_link_ik,
 )
-from systems.arm_model import load_kinematic_arm
-from tests.test_arm_model import stl_arm_fk, write_stl_arm
+from systems.arm_kinematics import load_kinematic_arm
+from tests.test_arm_kinematics import stl_arm_fk, write_stl_arm
 
 SHOULDER = np.array([0.0, 0.0, 0.07])
 REACH = 0.275

@@ -15,7 +15,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from systems.arm_ik import default_arm_ik
 from systems.arm_ik_system import ArmIkSystem, ArmIkSystemConfig, ArmWaypoint, ArmWaypoints
-from systems.arm_model import JOINT_NAMES
+from systems.arm_urdf import JOINT_NAMES
 from systems.config import ConfigError, dump_config, load_config
 
 PERIOD = 0.1

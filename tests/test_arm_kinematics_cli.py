@@ -11,8 +11,9 @@ from diagrams.arm_bench import bench_ik
 from diagrams.arm_kinematics_cli import add_arm_kinematics_commands, read_targets
 from diagrams.cli import main
 from systems.arm_dh import arm_dh_table
-from systems.arm_model import JOINT_NAMES, load_kinematic_arm
-from tests.test_arm_model import stl_arm_fk, write_stl_arm
+from systems.arm_kinematics import load_kinematic_arm
+from systems.arm_urdf import JOINT_NAMES
+from tests.test_arm_kinematics import stl_arm_fk, write_stl_arm
 
 
 def run(capsys, *argv):

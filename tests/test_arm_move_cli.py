@@ -13,7 +13,7 @@ import pytest
 from diagrams.arm_move_cli import DEFAULT_WAYPOINTS, add_arm_move_command
 from diagrams.cli import main
 from diagrams.viewer import external_scripts
-from systems.arm_model import JOINT_NAMES
+from systems.arm_urdf import JOINT_NAMES
 
 SHORT_SCRIPT = """
 frame: base_link

@@ -28,7 +28,7 @@ from diagrams.arm_stability import (
     zn_classic_gains,
 )
 from systems.arm_drives import GearMotorConfig, PidDrivesConfig
-from systems.arm_model import load_kinematic_arm
+from systems.arm_kinematics import load_kinematic_arm
 from systems.arm_pid import PidConfig
 
 

@@ -3,7 +3,7 @@
   The seed's 5-DOF desktop arm (../shared/seeds/000_a1784a6c182d4c1d.txt), hand-written for botlab.
   Primitives only (no mesh files), so Drake and any other URDF reader load it as it is.
 
-  Joints, in the order of the plant's q (systems/arm_model.py relies on it):
+  Joints, in the order of the plant's q (systems/arm_urdf.py names them):
     base_yaw        revolute about the base's +z (up); NEMA 17 stepper, actuator base_stepper
     shoulder_pitch  revolute about +y; MG996R servo, actuator shoulder_servo
     elbow_pitch     revolute about +y; MG996R servo, actuator elbow_servo
@@ -31,7 +31,7 @@
   (gap between the pads). The base stepper could turn further, but its range is kept to the
   same +/-90 deg: one command scale for every joint, and half a turn of cable twist at most.
   With the shoulder able to lean back past vertical, +/-90 deg of yaw still covers every
-  azimuth. The servo-degree mapping is in systems/arm_model.py (ARM_JOINT_SERVOS).
+  azimuth. The servo-degree mapping is in systems/arm_servo_mounting.py (ARM_JOINT_SERVOS).
   Workspace that follows: the tool point reaches a shell 0.200 to 0.275 m from the shoulder axis
   (with the elbow within +/-90 deg the arm cannot fold closer than sqrt(0.105^2 + 0.17^2)); a
   block on the table is within reach 0.19 to 0.27 m from the base.
