@@ -142,14 +142,29 @@ def battery_voltage(config: DriveTrainConfig, gear_ratio: float, duties: tuple[f
     v_oc = open_circuit_voltage(config, time_sec)
     if config.standby:
         return v_oc
-    k_g = config.torque_constant_nm_per_a * gear_ratio
-    resistance = config.circuit_resistance_ohm
+    return loaded_battery_voltage(v_oc, config.torque_constant_nm_per_a * gear_ratio,
+                                  config.circuit_resistance_ohm,
+                                  config.battery.internal_resistance_ohm, duties, wheel_rates)
+
+
+def loaded_battery_voltage(v_oc: float, k_g: float, resistance: float, r_int: float,
+                           duties: tuple[float, ...], wheel_rates: tuple[float, ...]) -> float:
+    """`battery_voltage` of a driving pack from its numbers: open-circuit voltage ``v_oc``,
+    ``k_g`` = torque constant times gear ratio, the motor circuit's ``resistance`` and the
+    pack's internal resistance ``r_int``."""
     # I_supply = sum(d_i * sign_i * I_i) = sum(d_i^2 V - d_i k G w_i) / R, linear in V.
     duty_squares = sum(d * d for d in duties)
     back_emf_load = sum(d * k_g * w for d, w in zip(duties, wheel_rates, strict=True))
-    r_int = config.battery.internal_resistance_ohm
     return ((v_oc + r_int * back_emf_load / resistance)
             / (1.0 + r_int * duty_squares / resistance))
+
+
+def drive_torque_gain(config: DriveTrainConfig, gear_ratio: float,
+                      wheel: int | None = None) -> float:
+    """``fraction * eta * G * k``: the PWM-driven torque is this times ``duty * volts / R``
+    (``wheel``'s weak-motor fault applied; None is a healthy motor)."""
+    fraction = 1.0 if wheel is None else config.faults.weak_motor.fraction(wheel)
+    return fraction * config.gearbox_efficiency * gear_ratio * config.torque_constant_nm_per_a
 
 
 def drive_torque(config: DriveTrainConfig, gear_ratio: float, duty: float,
@@ -160,9 +175,8 @@ def drive_torque(config: DriveTrainConfig, gear_ratio: float, duty: float,
     """
     if config.standby:
         return 0.0
-    fraction = 1.0 if wheel is None else config.faults.weak_motor.fraction(wheel)
-    return (fraction * config.gearbox_efficiency * gear_ratio * config.torque_constant_nm_per_a
-            * duty * volts / config.circuit_resistance_ohm)
+    return (drive_torque_gain(config, gear_ratio, wheel) * duty * volts
+            / config.circuit_resistance_ohm)
 
 
 def motor_current(config: DriveTrainConfig, gear_ratio: float, duty: float, volts: float,
@@ -219,6 +233,13 @@ class DriveTrain(LeafSystem):
         self._config = config
         self._gear_ratio = gear_ratio
         self._back_emf_damping = back_emf_damping(config, gear_ratio)
+        # The torque is worked out at every tick: the model's constants are looked up once.
+        self._k_g = config.torque_constant_nm_per_a * gear_ratio
+        self._resistance = config.circuit_resistance_ohm
+        self._r_int = config.battery.internal_resistance_ohm
+        self._v_oc = open_circuit_voltage(config)
+        self._torque_gains = (drive_torque_gain(config, gear_ratio, 0),
+                              drive_torque_gain(config, gear_ratio, 1))
         self._pwm_port = self.DeclareVectorInputPort("pwm", 2)
         self._wheel_rate_port = self.DeclareVectorInputPort("wheel_rate", 2)
         self._voltage_falls = config.faults.battery_sag.active
@@ -238,26 +259,29 @@ class DriveTrain(LeafSystem):
         return self._config
 
     def _operating_point(self, context: Context) -> tuple[tuple, tuple, float]:
-        pwm = self._pwm_port.Eval(context)
-        rates = self._wheel_rate_port.Eval(context)
-        left, right = float(pwm[0]), float(pwm[1])
+        left, right = self._pwm_port.Eval(context).tolist()
         check_pwm(left, "drive_train pwm input (left)")
         check_pwm(right, "drive_train pwm input (right)")
         duties = (analog_write_duty(left), analog_write_duty(right))
-        wheel_rates = (float(rates[0]), float(rates[1]))
-        volts = battery_voltage(self._config, self._gear_ratio, duties, wheel_rates,
-                                context.get_time() if self._voltage_falls else 0.0)
+        wheel_rates = tuple(self._wheel_rate_port.Eval(context).tolist())
+        # battery_voltage, on the constants of __init__.
+        v_oc = (open_circuit_voltage(self._config, context.get_time()) if self._voltage_falls
+                else self._v_oc)
+        volts = v_oc if self._config.standby else loaded_battery_voltage(
+            v_oc, self._k_g, self._resistance, self._r_int, duties, wheel_rates)
         return duties, wheel_rates, volts
 
     def _calc_wheel_torque(self, context: Context, output: BasicVector) -> None:
         duties, rates, volts = self._operating_point(context)
         if self._config.standby:
             # Coasting: no back-EMF current, so undo that share of the joint damping.
-            output.SetAtIndex(0, self._back_emf_damping * rates[0])
-            output.SetAtIndex(1, self._back_emf_damping * rates[1])
+            output.set_value([self._back_emf_damping * rates[0],
+                              self._back_emf_damping * rates[1]])
             return
-        output.SetAtIndex(0, drive_torque(self._config, self._gear_ratio, duties[0], volts, 0))
-        output.SetAtIndex(1, drive_torque(self._config, self._gear_ratio, duties[1], volts, 1))
+        # drive_torque, on the constants of __init__.
+        gains, resistance = self._torque_gains, self._resistance
+        output.set_value([gains[0] * duties[0] * volts / resistance,
+                          gains[1] * duties[1] * volts / resistance])
 
     def _calc_battery_voltage(self, context: Context, output: BasicVector) -> None:
         output.SetAtIndex(0, self._operating_point(context)[2])

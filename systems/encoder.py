@@ -78,22 +78,21 @@ class WheelEncoders(LeafSystem):
             update=self._read_and_clear)
 
     def _latch(self, context: Context, discrete_state: DiscreteValues) -> None:
-        angles = self._wheel_angle_port.Eval(context)
-        discrete_state.get_mutable_vector().SetFromVector([angles[0], angles[1], 0.0, 0.0])
+        left, right = self._wheel_angle_port.Eval(context).tolist()
+        discrete_state.set_value([left, right, 0.0, 0.0])
 
     def _calc_pulses(self, context: Context, output) -> None:
-        state = context.get_discrete_state_vector()
-        output.SetAtIndex(0, state[2])
-        output.SetAtIndex(1, state[3])
+        output.set_value(context.get_discrete_state_vector().value()[2:])
 
     def _read_and_clear(self, context: Context, discrete_state: DiscreteValues) -> None:
-        angles = self._wheel_angle_port.Eval(context)
-        last = context.get_discrete_state_vector()
+        # Plain numbers, read in as few calls into Drake as possible: this runs every tick.
+        angle_left, angle_right = self._wheel_angle_port.Eval(context).tolist()
+        last_left, last_right = context.get_discrete_state_vector().value()[:2].tolist()
         counts = self._counts
-        left = abs(edge_index(angles[0], counts) - edge_index(last[0], counts))
-        right = abs(edge_index(angles[1], counts) - edge_index(last[1], counts))
+        left = abs(edge_index(angle_left, counts) - edge_index(last_left, counts))
+        right = abs(edge_index(angle_right, counts) - edge_index(last_right, counts))
         if self._stop.from_sec is not None:
             t = context.get_time()
             left = 0 if self._stop.stopped(0, t) else left
             right = 0 if self._stop.stopped(1, t) else right
-        discrete_state.get_mutable_vector().SetFromVector([angles[0], angles[1], left, right])
+        discrete_state.set_value([angle_left, angle_right, left, right])

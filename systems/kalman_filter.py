@@ -268,12 +268,12 @@ def KalmanFilter_(T):
             Impl._construct(self, other._config, other._timing, converter=converter)
 
         def _update(self, context, discrete_state) -> None:
+            # Lists of plain numbers: numpy's own scalars are slower to unpack and convert.
             state = KalmanState._make(
-                context.get_discrete_state(self._state_index).CopyToVector())
+                context.get_discrete_state(self._state_index).CopyToVector().tolist())
             new_state = kalman_angle_step(self._config, state,
-                                          *self._imu_raw_port.Eval(context))
-            discrete_state.get_mutable_vector(self._state_index).SetFromVector(
-                to_state_vector(new_state, T))
+                                          *self._imu_raw_port.Eval(context).tolist())
+            discrete_state.set_value(self._state_index, to_state_vector(new_state, T))
 
     return Impl
 

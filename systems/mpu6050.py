@@ -31,8 +31,15 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+from pydrake.systems.framework import (
+    BasicVector,
+    Context,
+    DiscreteValues,
+    LeafSystem,
+    ValueProducer,
+)
 
 from systems.config import ConfigError, check_tree, require_non_negative
 from systems.faults import ImuFaults
@@ -209,7 +216,7 @@ class Mpu6050(LeafSystem):
         self._kinematics = ChassisKinematics(model)
         self._p_CS = X_CS.translation().copy()
         self._R_CS = X_CS.rotation().matrix().copy()
-        self._gravity = model.plant.gravity_field().gravity_vector().copy()
+        self._gravity = model.plant.gravity_field().gravity_vector().tolist()
         self._window = timing.tick_period_sec
         failure = config.faults.read_failure
         self._read_failure = failure if failure.active else None
@@ -219,6 +226,14 @@ class Mpu6050(LeafSystem):
                                                        model.plant.num_multibody_states())
         self._noise_port = self.DeclareVectorInputPort("noise", 6)
         self.DeclareDiscreteState(9 if self._keeps_buffer else 3)
+        # The reading and the latch at a tick both need the chip's motion at that instant: work
+        # it out once per plant state, not once for each of them.
+        self._motion_cache = self.DeclareCacheEntry(
+            "chip_motion",
+            ValueProducer(allocate=lambda: AbstractValue.Make(None),
+                          calc=lambda context, value: value.set_value(
+                              self._chip_motion(context))),
+            prerequisites_of_calc={self._state_port.ticket()})
         self.DeclareInitializationDiscreteUpdateEvent(self._latch)
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=timing.tick_period_sec, offset_sec=0.0, update=self._latch)
@@ -229,24 +244,27 @@ class Mpu6050(LeafSystem):
         self._raw_port = self.DeclareVectorOutputPort("raw", 6, self._calc_raw,
                                                       prerequisites_of_calc=prerequisites)
 
-    def _chip_motion(self, context: Context) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The chip point's world velocity, the chassis angular velocity and R_WC."""
-        state = self._state_port.Eval(context)
+    def _chip_motion(self, context: Context) -> tuple[list, np.ndarray, np.ndarray]:
+        """The chip point's world velocity (three floats), the chassis angular velocity and R_WC.
+
+        Scalar arithmetic is on Python floats (a fraction of the cost of numpy's on 3-vectors,
+        and the same IEEE operations); the products with rotation matrices stay numpy's, whose
+        rounding differs from a sum written out.
+        """
+        state = self._state_port.Eval(context).tolist()
         R_WC, _ = self._kinematics.rotation_position(state)
-        w, v = self._kinematics.velocities(state)
-        p = R_WC @ self._p_CS
-        w_cross_p = np.array([w[1] * p[2] - w[2] * p[1], w[2] * p[0] - w[0] * p[2],
-                              w[0] * p[1] - w[1] * p[0]])
-        return v + w_cross_p, w, R_WC
+        wx, wy, wz, vx, vy, vz = self._kinematics.velocity_list(state)
+        px, py, pz = (R_WC @ self._p_CS).tolist()
+        velocity = [vx + (wy * pz - wz * py), vy + (wz * px - wx * pz), vz + (wx * py - wy * px)]
+        return velocity, np.array([wx, wy, wz]), R_WC
 
     def _latch(self, context: Context, discrete_state: DiscreteValues) -> None:
-        velocity = self._chip_motion(context)[0]
+        velocity = self._motion_cache.Eval(context)[0]
         if self._keeps_buffer:
             # What the firmware received at this tick, good or stale, is the buffer from now.
-            discrete_state.get_mutable_vector().SetFromVector(
-                np.concatenate((velocity, self._raw_port.Eval(context))))
+            discrete_state.set_value(np.concatenate((velocity, self._raw_port.Eval(context))))
         else:
-            discrete_state.get_mutable_vector().SetFromVector(velocity)
+            discrete_state.set_value(velocity)
 
     def _raw(self, context: Context) -> np.ndarray:
         failure = self._read_failure
@@ -254,12 +272,13 @@ class Mpu6050(LeafSystem):
             if failure.mode == "zero":
                 return np.zeros(6)
             return context.get_discrete_state_vector().CopyToVector()[3:]
-        v_now, w_W, R_WC = self._chip_motion(context)
-        v_then = context.get_discrete_state_vector().CopyToVector()[:3]
-        a_W = (v_now - v_then) / self._window
+        v_now, w_W, R_WC = self._motion_cache.Eval(context)
+        v_then = context.get_discrete_state_vector().value().tolist()
+        window, gravity = self._window, self._gravity
+        # The mean acceleration over the tick less gravity, world frame.
+        f_W = np.array([(v_now[i] - v_then[i]) / window - gravity[i] for i in range(3)])
         R_SW = (R_WC @ self._R_CS).T
-        return self._chip.sample(R_SW @ (a_W - self._gravity), R_SW @ w_W,
-                                 self._noise_port.Eval(context))
+        return self._chip.sample(R_SW @ f_W, R_SW @ w_W, self._noise_port.Eval(context))
 
     def _calc_raw(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self._raw(context))
+        output.set_value(self._raw(context))

@@ -62,20 +62,26 @@ class Push(LeafSystem):
         for instant in (config.at_sec, config.at_sec + config.duration_sec):
             self.DeclarePeriodicPublishEvent(period_sec=1e9, offset_sec=instant,
                                              publish=lambda context: None)
+        # The output follows the plant state, so CENIC's linearization of the applied forces
+        # asks for it about ten times per integrator step, before and after the push as well:
+        # outside the push it hands over this ready-made zero force.
+        self._no_push = [self._force(SpatialForce([0.0] * 3, [0.0] * 3))]
+
+    def _force(self, F_Bq_W: SpatialForce) -> ExternallyAppliedSpatialForce:
+        force = ExternallyAppliedSpatialForce()
+        force.body_index = self._chassis.index()
+        force.p_BoBq_B = [0.0, 0.0, self._config.height_m]
+        force.F_Bq_W = F_Bq_W
+        return force
 
     def _calc_forces(self, context: Context, output: AbstractValue) -> None:
         config = self._config
         t = context.get_time()
-        pushing = config.at_sec <= t < config.at_sec + config.duration_sec
-        force = ExternallyAppliedSpatialForce()
-        force.body_index = self._chassis.index()
-        force.p_BoBq_B = [0.0, 0.0, config.height_m]
-        if pushing:
-            R_WC, _ = self._kinematics.rotation_position(self._state_port.Eval(context))
-            heading = math.atan2(R_WC[1, 0], R_WC[0, 0]) + math.radians(config.direction_deg)
-            f = config.force_n
-            force.F_Bq_W = SpatialForce([0.0, 0.0, 0.0],
-                                        [f * math.cos(heading), f * math.sin(heading), 0.0])
-        else:
-            force.F_Bq_W = SpatialForce([0.0] * 3, [0.0] * 3)
-        output.set_value([force])
+        if not config.at_sec <= t < config.at_sec + config.duration_sec:
+            output.set_value(self._no_push)
+            return
+        R_WC, _ = self._kinematics.rotation_position(self._state_port.Eval(context))
+        heading = math.atan2(R_WC[1, 0], R_WC[0, 0]) + math.radians(config.direction_deg)
+        f = config.force_n
+        output.set_value([self._force(SpatialForce(
+            [0.0, 0.0, 0.0], [f * math.cos(heading), f * math.sin(heading), 0.0]))])

@@ -347,6 +347,13 @@ class ChassisKinematics:
             [s * (x * z - w * y), s * (y * z + w * x), 1 - s * (x * x + y * y)]])
         return R, np.array([state[q + 4], state[q + 5], state[q + 6]])
 
+    def velocity_list(self, state) -> list[float]:
+        """w_WC then v_WCo (world frame) as six plain numbers, for scalar arithmetic."""
+        if not self._floating:
+            return [0.0] * 6
+        v = self._v
+        return [float(value) for value in state[v:v + 6]]
+
     def velocities(self, state) -> tuple[np.ndarray, np.ndarray]:
         """w_WC and v_WCo, both in the world frame."""
         if not self._floating:
