@@ -57,6 +57,7 @@ from pydrake.systems.analysis import DiscreteTimeApproximation, Simulator
 from pydrake.systems.primitives import Linearize, LinearSystem
 
 from diagrams.arm import ArmConfig, build_arm_diagram
+from diagrams.stability import sign_crossings
 from systems.arm_drives import REVOLUTE_JOINTS, PidDrivesConfig
 from systems.arm_pid import PidConfig
 from systems.arm_urdf import ARM_URDF, BASE_FRAME, JOINT_NAMES
@@ -277,15 +278,6 @@ def _spectral_radius(matrix: np.ndarray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(matrix))))
 
 
-def _crossings(f: np.ndarray, values: np.ndarray) -> list[tuple[int, float]]:
-    """Where ``values`` changes sign: (index before, interpolated frequency)."""
-    found = []
-    for i in np.nonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)[0]:
-        fraction = values[i] / (values[i] - values[i + 1])
-        found.append((int(i), float(f[i] + fraction * (f[i + 1] - f[i]))))
-    return found
-
-
 def _refine(function, a: float, b: float, iterations: int = 60) -> float:
     """A root of a real function between a and b (which bracket it), by bisection."""
     fa = function(a)
@@ -335,14 +327,14 @@ def joint_loop_margins(model: ArmLoopModel, joint: int | str, points: int = 3000
         return model.loop_transfer(index, np.array([freq]))[0]
 
     phase_margin, gain_crossover = math.inf, None
-    for i, _ in _crossings(f, np.log(np.abs(L))):
+    for i, _ in sign_crossings(f, np.log(np.abs(L))):
         crossing = _refine(lambda x: math.log(abs(at(x))), f[i], f[i + 1])
         margin = (180.0 + math.degrees(cmath.phase(at(crossing)))) % 360.0
         margin = margin - 360.0 if margin > 180.0 else margin
         if abs(margin) < abs(phase_margin):
             phase_margin, gain_crossover = margin, crossing
     upper, lower, phase_crossover = math.inf, -math.inf, None
-    crossings = _crossings(f, L.imag)
+    crossings = sign_crossings(f, L.imag)
     # The Nyquist frequency itself: L is real there (z = -1).
     if abs(L[-1].imag) < 1e-9 * max(1.0, abs(L[-1])):
         crossings.append((len(f) - 1, float(f[-1])))

@@ -534,7 +534,7 @@ def loop_transfer(lifted: LiftedModel, frequencies_hz: np.ndarray) -> np.ndarray
     return np.array(response)
 
 
-def _crossings(f: np.ndarray, values: np.ndarray) -> list[tuple[int, float]]:
+def sign_crossings(f: np.ndarray, values: np.ndarray) -> list[tuple[int, float]]:
     """Where ``values`` changes sign: (index before, interpolated frequency)."""
     found = []
     for i in np.nonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)[0]:
@@ -576,13 +576,13 @@ def pitch_loop_margins(lifted: LiftedModel, f_min_hz: float = 1e-3, f_max_hz: fl
     magnitude = np.abs(L)
     phase_deg = np.degrees(np.angle(L))
     phase_margin, gain_crossover = math.inf, None
-    for i, crossing in _crossings(f, np.log(magnitude)):
+    for i, crossing in sign_crossings(f, np.log(magnitude)):
         margin = (180.0 + phase_deg[i]) % 360.0
         margin = margin - 360.0 if margin > 180.0 else margin
         if abs(margin) < abs(phase_margin):
             phase_margin, gain_crossover = margin, crossing
     upper, lower, phase_crossovers = math.inf, -math.inf, []
-    for i, crossing in _crossings(f, L.imag):
+    for i, crossing in sign_crossings(f, L.imag):
         if L.real[i] >= 0.0:
             continue
         phase_crossovers.append(crossing)
