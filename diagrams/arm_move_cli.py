@@ -119,14 +119,9 @@ def run_move(args) -> int:
         run = simulate_arm(waypoints, args.control, config, duration_sec=args.duration,
                            replay=not args.no_replay)
     out = Path(args.out) if args.out is not None else DEFAULT_OUT
-    written = write_arm_run(run, out)
-    if args.json:
-        print(json.dumps(run.summary, indent=2))
-    else:
-        print(format_summary(run.summary))
-        if args.view:
-            print(f"run ended ({run.summary['ended_by']}) at {run.summary['ended_at_s']:.2f} s")
-        print(f"\nwrote {', '.join(path.name for path in written)} to {out}/")
+    from diagrams.cli import report_run
+
+    report_run(args, run.summary, format_summary, write_arm_run(run, out), out)
     grasp = run.summary.get("grasp") or {}
     return 0 if args.view or not grasp or grasp.get("success") else 1
 

@@ -160,15 +160,20 @@ def run_balance(args) -> int:
                            progress=progress, meshcat=meshcat, replay=not args.no_replay,
                            live=args.view, realtime_rate=1.0 if args.view else 0.0)
     out = Path(args.out) if args.out is not None else DEFAULT_OUT / "balance"
-    written = write_run(run, out)
-    if args.json:
-        print(json.dumps(run.summary, indent=2))
-    else:
-        print(summary_table(run.summary))
-        if args.view:
-            print(f"run ended ({run.summary['ended_by']}) at {run.summary['ended_at_s']:.2f} s")
-        print(f"\nwrote {', '.join(path.name for path in written)} to {out}/")
+    report_run(args, run.summary, summary_table, write_run(run, out), out)
     return 0
+
+
+def report_run(args, summary: dict, format_summary, written: list[Path], out: Path) -> None:
+    """Prints a run's summary: as JSON with ``--json``, else as ``format_summary`` gives it,
+    how a ``--view`` run ended, and the files written."""
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return
+    print(format_summary(summary))
+    if args.view:
+        print(f"run ended ({summary['ended_by']}) at {summary['ended_at_s']:.2f} s")
+    print(f"\nwrote {', '.join(path.name for path in written)} to {out}/")
 
 
 def run_replay(args) -> int:
