@@ -152,6 +152,12 @@ class Mpu6050Config:
             accel_scale_error=rng.uniform(-0.03, 0.03, 3).tolist())
 
 
+def _times(rows: list, vector: list) -> list[float]:
+    """A 3 x 3 matrix (its rows) times a 3-vector, on plain floats."""
+    x, y, z = vector
+    return [a * x + b * y + c * z for a, b, c in rows]
+
+
 class Mpu6050Chip:
     """What one chip does to its motion: ``raw = int16(gain * true + offset + std * noise)``."""
 
@@ -161,16 +167,16 @@ class Mpu6050Chip:
         accel_lsb, gyro_lsb = config.accel_lsb_per_g, config.gyro_lsb_per_dps
         # Per reading (ax, ay, az, gx, gy, gz): the gain on the specific force (m/s^2) or the
         # rate (rad/s), the offset, and the noise's standard deviation, all in LSB.
-        self._gain = np.array(
+        self._gain = (
             [(1.0 + e) * accel_lsb / STANDARD_GRAVITY for e in config.accel_scale_error]
             + [(1.0 + e) * gyro_lsb * 180.0 / math.pi for e in config.gyro_scale_error])
-        self._offset = np.array([o * accel_lsb for o in config.accel_offset_g]
-                                + [o * gyro_lsb for o in config.gyro_offset_dps])
+        self._offset = ([o * accel_lsb for o in config.accel_offset_g]
+                        + [o * gyro_lsb for o in config.gyro_offset_dps])
         self._g_sensitivity = (config.gyro_g_sensitivity_dps_per_g * gyro_lsb
                                / STANDARD_GRAVITY)
         std = ([config.accel_noise_std_g * accel_lsb] * 3
                + [config.gyro_noise_std_dps * gyro_lsb] * 3)
-        self._std = np.array(std) if config.noise else np.zeros(6)
+        self._std = std if config.noise else [0.0] * 6
         # A gyro that saturates below the int16 limit (imu.faults.gyro_saturation), in LSB.
         limit_dps = config.faults.gyro_saturation.limit_dps
         self._gyro_limit_lsb = (None if limit_dps is None
@@ -184,14 +190,26 @@ class Mpu6050Chip:
             angular_velocity: In the chip frame, rad/s.
             noise: Standard normal samples (ax, ay, az, gx, gy, gz).
         """
-        true = np.concatenate((specific_force, angular_velocity))
-        values = self._gain * true + self._offset + self._std * noise
-        values[3:] += self._g_sensitivity * np.asarray(specific_force)
-        # np.minimum/np.maximum: np.clip's dispatch costs more than the rounding on 6 values.
-        raw = np.minimum(np.maximum(np.rint(values), INT16_MIN), INT16_MAX)
+        return np.array(self.sample_list(list(specific_force), list(angular_velocity),
+                                         list(noise)))
+
+    def sample_list(self, specific_force: list, angular_velocity: list,
+                    noise: list) -> list[float]:
+        """`sample` on plain floats (three, three and six), as a list: the MPU6050's hot path.
+
+        Each value is ``gain * true + offset + std * noise`` (plus the gyro's g-sensitivity),
+        rounded half to even (``round``, as ``numpy.rint``) and clamped to int16: the same IEEE
+        operations in the same order as numpy's on the vectors, at a fraction of the cost.
+        """
+        gain, offset, std, g = self._gain, self._offset, self._std, self._g_sensitivity
+        true = specific_force + angular_velocity
+        values = [gain[i] * true[i] + offset[i] + std[i] * noise[i] for i in range(6)]
+        for i in range(3):
+            values[3 + i] += g * specific_force[i]
+        raw = [float(min(max(round(value), INT16_MIN), INT16_MAX)) for value in values]
         if self._gyro_limit_lsb is not None:
             limit = self._gyro_limit_lsb
-            raw[3:] = np.minimum(np.maximum(raw[3:], -limit), limit)
+            raw[3:] = [min(max(value, -limit), limit) for value in raw[3:]]
         return raw
 
 
@@ -227,8 +245,9 @@ class Mpu6050(LeafSystem):
         super().__init__()
         self._chip = Mpu6050Chip(config)
         self._kinematics = ChassisKinematics(model)
-        self._p_CS = X_CS.translation().copy()
-        self._R_CS = X_CS.rotation().matrix().copy()
+        self._p_CS = X_CS.translation().tolist()
+        # Columns of R_CS, so that row i of R_WC R_CS is _times(columns, row i of R_WC).
+        self._R_CS_columns = X_CS.rotation().matrix().T.tolist()
         self._gravity = model.plant.gravity_field().gravity_vector().tolist()
         self._window = timing.tick_period_sec
         failure = config.faults.read_failure
@@ -259,19 +278,22 @@ class Mpu6050(LeafSystem):
         self._raw_port = self.DeclareVectorOutputPort("raw", 6, self._calc_raw,
                                                       prerequisites_of_calc=prerequisites)
 
-    def _chip_motion(self, context: Context) -> tuple[list, np.ndarray, np.ndarray]:
-        """The chip point's world velocity (three floats), the chassis angular velocity and R_WC.
+    def _chip_motion(self, context: Context) -> tuple[list, list, list]:
+        """The chip point's world velocity, the chassis angular velocity (world frame) and the
+        rows of R_SW (chip from world), all as plain floats.
 
-        Scalar arithmetic is on Python floats (a fraction of the cost of numpy's on 3-vectors,
-        and the same IEEE operations); the products with rotation matrices stay numpy's, whose
-        rounding differs from a sum written out.
+        Plain Python floats: numpy's per-call cost on 3-vectors is several times the
+        arithmetic's, and this runs at every tick.
         """
         state = self._state_port.Eval(context).tolist()
-        R_WC, _ = self._kinematics.rotation_position(state)
+        R_WC = self._kinematics.rotation_rows(state)
         wx, wy, wz, vx, vy, vz = self._kinematics.velocity_list(state)
-        px, py, pz = (R_WC @ self._p_CS).tolist()
+        px, py, pz = _times(R_WC, self._p_CS)
         velocity = [vx + (wy * pz - wz * py), vy + (wz * px - wx * pz), vz + (wx * py - wy * px)]
-        return velocity, np.array([wx, wy, wz]), R_WC
+        # R_SW = (R_WC R_CS)^T: row j is column j of R_WC R_CS.
+        R_WS = [_times(self._R_CS_columns, row) for row in R_WC]
+        R_SW = [[R_WS[0][j], R_WS[1][j], R_WS[2][j]] for j in range(3)]
+        return velocity, [wx, wy, wz], R_SW
 
     def _latch(self, context: Context, discrete_state: DiscreteValues) -> None:
         velocity = self._motion_cache.Eval(context)[0]
@@ -288,15 +310,14 @@ class Mpu6050(LeafSystem):
             if failure.mode == "zero":
                 return np.zeros(6)
             return context.get_discrete_state_vector().CopyToVector()[_BUFFER]
-        v_now, w_W, R_WC = self._motion_cache.Eval(context)
+        v_now, w_W, R_SW = self._motion_cache.Eval(context)
         then = self._state_view(context.get_discrete_state_vector().value().tolist())
         (vx, vy, vz), (gx, gy, gz), window = v_now, self._gravity, self._window
         # The mean acceleration over the tick less gravity, world frame.
-        f_W = np.array([(vx - then.chip_vx_m_s) / window - gx,
-                        (vy - then.chip_vy_m_s) / window - gy,
-                        (vz - then.chip_vz_m_s) / window - gz])
-        R_SW = (R_WC @ self._R_CS).T
-        return self._chip.sample(R_SW @ f_W, R_SW @ w_W, self._noise_port.Eval(context))
+        f_W = [(vx - then.chip_vx_m_s) / window - gx, (vy - then.chip_vy_m_s) / window - gy,
+               (vz - then.chip_vz_m_s) / window - gz]
+        return self._chip.sample_list(_times(R_SW, f_W), _times(R_SW, w_W),
+                                      self._noise_port.Eval(context).tolist())
 
     def _calc_raw(self, context: Context, output: BasicVector) -> None:
         output.set_value(self._raw(context))

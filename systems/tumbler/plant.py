@@ -489,14 +489,20 @@ class ChassisKinematics:
         if not self._floating:
             return self._fixed
         q = self._q
+        return (np.array(self.rotation_rows(state)),
+                np.array([state[q + 4], state[q + 5], state[q + 6]]))
+
+    def rotation_rows(self, state) -> list[list[float]]:
+        """R_WC's rows as plain floats, from the state's quaternion (w, x, y, z)."""
+        if not self._floating:
+            return self._fixed[0].tolist()
+        q = self._q
         w, x, y, z = state[q], state[q + 1], state[q + 2], state[q + 3]
         n = w * w + x * x + y * y + z * z
         s = 2.0 / n
-        R = np.array([
-            [1 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
-            [s * (x * y + w * z), 1 - s * (x * x + z * z), s * (y * z - w * x)],
-            [s * (x * z - w * y), s * (y * z + w * x), 1 - s * (x * x + y * y)]])
-        return R, np.array([state[q + 4], state[q + 5], state[q + 6]])
+        return [[1 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
+                [s * (x * y + w * z), 1 - s * (x * x + z * z), s * (y * z - w * x)],
+                [s * (x * z - w * y), s * (y * z + w * x), 1 - s * (x * x + y * y)]]
 
     def velocity_list(self, state) -> list[float]:
         """w_WC then v_WCo (world frame) as six plain numbers, for scalar arithmetic."""
