@@ -8,6 +8,7 @@ forward speed. Evaluated only where it is logged, so it costs nothing inside the
 
 import math
 
+import numpy as np
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from botlab.systems.tumbler.plant import ChassisKinematics, TumblerModel, heading_pitch_yaw
@@ -39,16 +40,22 @@ class BodyMotion(LeafSystem):
         output.SetFromVector(motion_from_state(self._kinematics, self._state_port.Eval(context)))
 
 
-def motion_from_state(kinematics: ChassisKinematics, state) -> tuple:
+def motion_from_state(kinematics: ChassisKinematics, state) -> np.ndarray:
     """The `MOTION_FIELDS` of one plant state vector."""
-    R_WC, p_WC = kinematics.rotation_position(state)
-    omega, velocity = kinematics.velocities(state)
-    pitch, yaw, roll = heading_pitch_yaw(R_WC)
-    forward = math.cos(yaw) * velocity[0] + math.sin(yaw) * velocity[1]
-    axle_rate = float(omega @ R_WC[:, 1])
-    return (math.degrees(pitch), math.degrees(yaw), math.degrees(roll), p_WC[0], p_WC[1],
-            forward, math.degrees(axle_rate), math.degrees(omega[2]))
+    return motion_of_states(kinematics, np.asarray(state, dtype=float)[:, np.newaxis])[:, 0]
 
+
+def motion_of_states(kinematics: ChassisKinematics, states: np.ndarray) -> np.ndarray:
+    """The `MOTION_FIELDS` (rows) of N plant states (the columns of ``states``), at once."""
+    R_WC, p_WC = kinematics.rotations(states)
+    omega, velocity = kinematics.velocities_of(states)
+    pitch, yaw, roll = heading_pitch_yaw(R_WC)
+    forward = np.cos(yaw) * velocity[:, 0] + np.sin(yaw) * velocity[:, 1]
+    # The rate about the axle: omega . (R_WC's y column).
+    axle_rate = (omega[:, 0] * R_WC[:, 0, 1] + omega[:, 1] * R_WC[:, 1, 1]
+                 + omega[:, 2] * R_WC[:, 2, 1])
+    return np.array([np.degrees(pitch), np.degrees(yaw), np.degrees(roll), p_WC[:, 0],
+                     p_WC[:, 1], forward, np.degrees(axle_rate), np.degrees(omega[:, 2])])
 
 
 def floor_clearance_m(kinematics: ChassisKinematics, corners_m, state) -> float:
@@ -57,7 +64,15 @@ def floor_clearance_m(kinematics: ChassisKinematics, corners_m, state) -> float:
     At or below 0 the body touches the floor (a fallen robot lies on it). ``corners_m`` are
     the corners in the chassis frame (`botlab.systems.tumbler.plant.chassis_corners`).
     """
+    return float(floor_clearances_m(kinematics, corners_m,
+                                    np.asarray(state, dtype=float)[:, np.newaxis])[0])
+
+
+def floor_clearances_m(kinematics: ChassisKinematics, corners_m,
+                       states: np.ndarray) -> np.ndarray:
+    """`floor_clearance_m` of N plant states (the columns of ``states``), at once."""
     if len(corners_m) == 0:
-        return math.inf
-    R_WC, p_WC = kinematics.rotation_position(state)
-    return float(min(R_WC[2] @ corner for corner in corners_m) + p_WC[2])
+        return np.full(states.shape[1], math.inf)
+    R_WC, p_WC = kinematics.rotations(states)
+    heights = R_WC[:, 2, :] @ np.asarray(corners_m, dtype=float).T
+    return heights.min(axis=1) + p_WC[:, 2]

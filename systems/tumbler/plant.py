@@ -21,7 +21,6 @@ supported by CENIC), so it is made of the motors' actuators and their effort lim
 
 
 import logging
-import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -440,29 +439,32 @@ def set_pose(model: TumblerModel, context: Context, pitch_rad: float = 0.0, x_m:
     model.plant.SetFreeBodyPose(context, model.chassis, X_WC)
 
 
-def heading_pitch_yaw(R_WC) -> tuple[float, float, float]:
+def heading_pitch_yaw(R_WC) -> tuple:
     """Pitch (lean about the axle, positive forward) and yaw of the chassis, and its roll.
 
     The heading is the horizontal direction perpendicular to the axle, so pitch stays the lean
     the firmware sees however the robot has turned.
 
     Args:
-        R_WC: The chassis orientation, a RotationMatrix or a 3 x 3 array.
+        R_WC: The chassis orientation, a RotationMatrix or a 3 x 3 array; or a stack of them
+            (N x 3 x 3), for every row of a run's log at once.
 
     Returns:
-        (pitch_rad, yaw_rad, roll_rad).
+        (pitch_rad, yaw_rad, roll_rad): floats, or arrays of N for a stack.
     """
-    m = R_WC.matrix() if isinstance(R_WC, RotationMatrix) else R_WC
-    # heading = axle x z_W = (axle_y, -axle_x, 0), normalised.
-    hx, hy = float(m[1][1]), -float(m[0][1])
-    norm = math.hypot(hx, hy)
-    if norm > 1e-12:
-        hx, hy = hx / norm, hy / norm
-    else:
-        hx, hy = float(m[0][0]), float(m[1][0])
-    pitch = math.atan2(float(m[0][2]) * hx + float(m[1][2]) * hy, float(m[2][2]))
-    yaw = math.atan2(hy, hx)
-    roll = math.asin(max(-1.0, min(1.0, float(m[2][1]))))
+    m = np.asarray(R_WC.matrix() if isinstance(R_WC, RotationMatrix) else R_WC)
+    # heading = axle x z_W = (axle_y, -axle_x, 0), normalised; straight down the axle (the
+    # robot on its side) the chassis x axis stands in.
+    hx, hy = m[..., 1, 1], -m[..., 0, 1]
+    norm = np.hypot(hx, hy)
+    upright = norm > 1e-12
+    safe = np.where(upright, norm, 1.0)
+    hx, hy = np.where(upright, hx / safe, m[..., 0, 0]), np.where(upright, hy / safe, m[..., 1, 0])
+    pitch = np.arctan2(m[..., 0, 2] * hx + m[..., 1, 2] * hy, m[..., 2, 2])
+    yaw = np.arctan2(hy, hx)
+    roll = np.arcsin(np.clip(m[..., 2, 1], -1.0, 1.0))
+    if m.ndim == 2:
+        return float(pitch), float(yaw), float(roll)
     return pitch, yaw, roll
 
 
@@ -491,6 +493,31 @@ class ChassisKinematics:
         q = self._q
         return (np.array(self.rotation_rows(state)),
                 np.array([state[q + 4], state[q + 5], state[q + 6]]))
+
+    def rotations(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """R_WC (N x 3 x 3) and p_WC (N x 3) of N states (the columns of ``states``)."""
+        count = states.shape[1]
+        if not self._floating:
+            return (np.broadcast_to(self._fixed[0], (count, 3, 3)),
+                    np.broadcast_to(self._fixed[1], (count, 3)))
+        q = self._q
+        w, x, y, z = states[q], states[q + 1], states[q + 2], states[q + 3]
+        n = w * w + x * x + y * y + z * z
+        s = 2.0 / n
+        # The same operations as rotation_rows, on every state at once.
+        R = np.stack([
+            np.stack([1 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)], -1),
+            np.stack([s * (x * y + w * z), 1 - s * (x * x + z * z), s * (y * z - w * x)], -1),
+            np.stack([s * (x * z - w * y), s * (y * z + w * x), 1 - s * (x * x + y * y)], -1)],
+            -2)
+        return R, states[q + 4:q + 7].T
+
+    def velocities_of(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """w_WC and v_WCo (N x 3 each, world frame) of N states (the columns of ``states``)."""
+        if not self._floating:
+            return np.zeros((states.shape[1], 3)), np.zeros((states.shape[1], 3))
+        v = self._v
+        return states[v:v + 3].T, states[v + 3:v + 6].T
 
     def rotation_rows(self, state) -> list[list[float]]:
         """R_WC's rows as plain floats, from the state's quaternion (w, x, y, z)."""

@@ -23,8 +23,8 @@ from botlab.diagrams.tumbler.wiring import build_tumbler
 from botlab.systems.config import ConfigError
 from botlab.systems.tumbler.body_motion import (
     MOTION_FIELDS,
-    floor_clearance_m,
-    motion_from_state,
+    floor_clearances_m,
+    motion_of_states,
 )
 from botlab.systems.tumbler.config import TumblerConfig
 from botlab.systems.tumbler.drive_train import (
@@ -451,12 +451,11 @@ def tick_table(handles, context) -> dict[str, np.ndarray]:
     table = {"t": times}
     state = data("plant_state")
     kinematics = ChassisKinematics(handles.model)
-    motion = np.array([motion_from_state(kinematics, row) for row in state.T])
+    motion = motion_of_states(kinematics, state)
     for i, name in enumerate(MOTION_FIELDS):
-        table[name] = motion[:, i]
-    corners = handles.model.chassis_corners_m
-    table["body_clearance_m"] = np.array([floor_clearance_m(kinematics, corners, row)
-                                          for row in state.T])
+        table[name] = motion[i]
+    table["body_clearance_m"] = floor_clearances_m(kinematics, handles.model.chassis_corners_m,
+                                                   state)
     # Heading as the total turn, not wrapped into +/-180 deg.
     table["yaw_deg"] = np.degrees(np.unwrap(np.radians(table["yaw_deg"])))
     rates = wheel_selector(handles.plant, "rate") @ state
