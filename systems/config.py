@@ -182,8 +182,8 @@ def read_text_file(filename: str | Path, flag: str | None = None, what: str = "f
         raise ConfigError(f"{where}: cannot read it ({error.strerror})") from error
 
 
-class _CheckingLoader(yaml.SafeLoader):
-    """PyYAML's safe loader that refuses a mapping key given twice, and accepts Drake's tags."""
+class _DuplicateKeys:
+    """Refuses a mapping key given twice, and accepts Drake's tags (a mix-in of the loaders)."""
 
     def construct_mapping(self, node, deep=False):
         seen = {}
@@ -211,7 +211,17 @@ def _tagged(loader, tag, node):
     return loader.construct_scalar(node)
 
 
-_CheckingLoader.add_multi_constructor("!", _tagged)
+class _CheckingLoader(_DuplicateKeys, yaml.SafeLoader):
+    """PyYAML's pure-Python safe loader, checking: its error messages are the ones we show."""
+
+
+# libyaml's parser, about ten times faster (a campaign parses its base YAML once per run). Its
+# error messages differ from the pure-Python parser's, so a document it refuses is parsed again
+# by `_CheckingLoader` for the message.
+_FastLoader = (type("_FastLoader", (_DuplicateKeys, yaml.CSafeLoader), {})
+               if getattr(yaml, "__with_libyaml__", False) else _CheckingLoader)
+for _loader in {_CheckingLoader, _FastLoader}:
+    _loader.add_multi_constructor("!", _tagged)
 
 
 def parse_yaml(text: str, filename: str | Path | None = None, flag: str | None = None) -> Any:
@@ -221,6 +231,10 @@ def parse_yaml(text: str, filename: str | Path | None = None, flag: str | None =
         The untyped data (dicts, lists, numbers, strings); None for an empty document.
     """
     where = _where(filename, flag)
+    try:
+        return yaml.load(text, Loader=_FastLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError:
+        pass
     try:
         return yaml.load(text, Loader=_CheckingLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.MarkedYAMLError as error:
