@@ -84,8 +84,10 @@ def RemoteCommands_(T):
             LeafSystem_[T].__init__(self, converter)
             script.check("commands")
             self._script = script
+            # An empty script holds both set-points at 0: worked out once, not at every tick.
+            depends_on = self.time_ticket() if script.steps else self.nothing_ticket()
             self._command_port = self.DeclareVectorOutputPort(
-                "command", 2, self._calc_command, prerequisites_of_calc={self.time_ticket()})
+                "command", 2, self._calc_command, prerequisites_of_calc={depends_on})
 
         def _construct_copy(self, other, converter=None) -> None:
             Impl._construct(self, other._script, converter=converter)
