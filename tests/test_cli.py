@@ -219,6 +219,13 @@ def test_campaign_help_prints_one_percent_sign(capsys):
 def test_bench_balance_says_what_its_target_is():
     from botlab.diagrams.bench.tumbler import bench_balance, format_bench
 
-    text = format_bench(bench_balance(runs=1, duration_sec=0.5))
+    result = bench_balance(runs=1, duration_sec=0.5)
+    text = format_bench(result)
     assert "target >= 40x" in text
     assert "goal for the whole closed loop on a 2-core machine" in text
+    # Issue 17's figure: the closed loop against the bare plant timed in the same run, beside
+    # the plant stopping at the firmware's two events per tick (speeds are not asserted).
+    assert result["ratio_to_bare_plant"] == pytest.approx(
+        result["realtime_factor"] / result["baseline_realtime_factor"])
+    assert "ratio closed loop / bare" in text and "target >= 0.4" in text
+    assert result["plant_at_firmware_stops_runs"]["runs"] == 1

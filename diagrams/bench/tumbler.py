@@ -11,7 +11,7 @@ import time
 import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource
+from pydrake.systems.primitives import ConstantVectorSource, ZeroOrderHold
 
 from botlab.diagrams.tumbler.runs.balance import prepare_tumbler
 from botlab.systems.tumbler.config import TumblerConfig
@@ -28,19 +28,35 @@ def _rtf(simulator, duration_sec: float) -> float:
     return duration_sec / (time.perf_counter() - start)
 
 
-def bare_plant_rtf(config: TumblerConfig, duration_sec: float) -> float:
-    """The MultibodyPlant alone (same URDF, contact and integrator), constant wheel torque."""
+def bare_plant_rtf(config: TumblerConfig, duration_sec: float,
+                   firmware_stops: bool = False) -> float:
+    """The MultibodyPlant alone (same URDF, contact and integrator), constant wheel torque.
+
+    With ``firmware_stops`` the integrator also stops where the firmware's events fall, at each
+    tick and at the PWM write ``latency_sec`` later (two empty C++ holds): the plant stepping
+    as the closed loop makes it step, the fastest the closed loop could run with no other work.
+    """
     builder = DiagramBuilder()
     model, _ = build_tumbler_plant(builder, config.plant, config.drive_train)
     # The torque the drive train gives at BENCH_PWM from rest, so both runs do similar work.
     torque = wheel_torque(config.drive_train, model.gear_ratio, BENCH_PWM, (0.0, 0.0))
     source = builder.AddSystem(ConstantVectorSource(np.asarray(torque)))
     builder.Connect(source.get_output_port(), model.plant.get_actuation_input_port())
+    if firmware_stops:
+        tick = config.timing.tick_period_sec
+        for offset in (0.0, config.timing.latency_sec):
+            hold = builder.AddSystem(ZeroOrderHold(tick, 2, offset))
+            builder.Connect(source.get_output_port(), hold.get_input_port())
     simulator = Simulator(builder.Build())
     ApplySimulatorConfig(config.simulator, simulator)
     set_pose(model, model.plant.GetMyMutableContextFromRoot(simulator.get_mutable_context()))
     simulator.Initialize()
     return _rtf(simulator, duration_sec)
+
+
+def plant_at_firmware_stops_rtf(config: TumblerConfig, duration_sec: float) -> float:
+    """`bare_plant_rtf` with the integrator stopping at the firmware's two events per tick."""
+    return bare_plant_rtf(config, duration_sec, firmware_stops=True)
 
 
 def plant_with_sensors_rtf(config: TumblerConfig, duration_sec: float) -> float:
@@ -109,16 +125,29 @@ def bench_firmware(runs: int = 3, duration_sec: float = 10.0,
 
 def median_rtf(function, config: TumblerConfig, duration_sec: float, runs: int) -> dict:
     """Median and spread of ``runs`` timings of ``function``."""
-    figures = [function(config, duration_sec) for _ in range(runs)]
-    return {"median": statistics.median(figures), "min": min(figures), "max": max(figures),
-            "runs": runs}
+    return interleaved_rtf({"only": function}, config, duration_sec, runs)["only"]
+
+
+def interleaved_rtf(functions: dict, config: TumblerConfig, duration_sec: float,
+                    runs: int) -> dict[str, dict]:
+    """Median and spread of ``runs`` timings of each of ``functions``, taken in turn (one of
+    each per round), so that a neighbour's load on a shared machine falls on all alike and
+    their ratios mean something."""
+    figures = {name: [] for name in functions}
+    for _ in range(runs):
+        for name, function in functions.items():
+            figures[name].append(function(config, duration_sec))
+    return {name: {"median": statistics.median(values), "min": min(values),
+                   "max": max(values), "runs": runs}
+            for name, values in figures.items()}
 
 
 def bench_plant(runs: int = 5, duration_sec: float = 10.0) -> dict:
     """``botlab bench plant``: the plant with all sensors against the bare plant."""
     config = TumblerConfig()
-    with_sensors = median_rtf(plant_with_sensors_rtf, config, duration_sec, runs)
-    bare = median_rtf(bare_plant_rtf, config, duration_sec, runs)
+    timed = interleaved_rtf({"with_sensors": plant_with_sensors_rtf, "bare": bare_plant_rtf},
+                            config, duration_sec, runs)
+    with_sensors, bare = timed["with_sensors"], timed["bare"]
     return {
         "benchmark": "plant",
         "duration_s": duration_sec,
@@ -131,16 +160,31 @@ def bench_plant(runs: int = 5, duration_sec: float = 10.0) -> dict:
     }
 
 
+# The closed loop's speed as a share of the bare plant's, measured in the same run (issue 17).
+TARGET_RATIO_TO_BARE_PLANT = 0.4
+
+
 def bench_balance(runs: int = 5, duration_sec: float = 10.0) -> dict:
-    """``botlab bench balance``: the whole closed-loop diagram."""
+    """``botlab bench balance``: the whole closed-loop diagram, beside the bare plant and the
+    bare plant stopping where the firmware's events fall (the most the closed loop could reach
+    with its timing), all measured in turn in this run."""
     config = TumblerConfig()
-    closed = median_rtf(closed_loop_rtf, config, duration_sec, runs)
+    timed = interleaved_rtf({"closed": closed_loop_rtf, "bare": bare_plant_rtf,
+                             "stops": plant_at_firmware_stops_rtf}, config, duration_sec, runs)
+    closed, bare, stops = timed["closed"], timed["bare"], timed["stops"]
     return {
         "benchmark": "balance",
         "duration_s": duration_sec,
         "realtime_factor": closed["median"],
         "realtime_factor_runs": closed,
         "target_realtime_factor": 40.0,
+        "baseline_realtime_factor": bare["median"],
+        "baseline_runs": bare,
+        "ratio_to_bare_plant": closed["median"] / bare["median"],
+        "target_ratio_to_bare_plant": TARGET_RATIO_TO_BARE_PLANT,
+        "plant_at_firmware_stops_realtime_factor": stops["median"],
+        "plant_at_firmware_stops_runs": stops,
+        "ratio_of_plant_at_firmware_stops_to_bare": stops["median"] / bare["median"],
     }
 
 
@@ -232,6 +276,15 @@ def format_bench(result: dict) -> str:
         label = result.get("baseline_label", "bare MultibodyPlant")
         lines.append(f"  {label:<25} {result['baseline_realtime_factor']:7.1f}x  "
                      f"(min {base['min']:.1f}, max {base['max']:.1f})")
-        if "ekf_ms_per_tick" not in result:
+        if "ratio_to_bare_plant" in result:
+            stops = result["plant_at_firmware_stops_runs"]
+            lines.append(f"  bare plant, firmware stops {stops['median']:6.1f}x  "
+                         f"(min {stops['min']:.1f}, max {stops['max']:.1f}; the integrator "
+                         f"stopping at the tick and the PWM write, as in the closed loop)")
+            lines.append(f"  ratio closed loop / bare  {result['ratio_to_bare_plant']:7.2f}   "
+                         f"(target >= {result['target_ratio_to_bare_plant']:.1f}; the plant "
+                         f"at the firmware's stops alone reaches "
+                         f"{result['ratio_of_plant_at_firmware_stops_to_bare']:.2f})")
+        elif "ekf_ms_per_tick" not in result:
             lines.append(f"  ratio with sensors / bare {result['ratio_to_baseline']:7.2f}")
     return "\n".join(lines)
