@@ -21,6 +21,8 @@ from botlab.systems.config import dump_config, load_config
 from botlab.systems.tumbler.config import TumblerConfig
 
 TARGET_SPEEDUP = 1.7
+# Issue 17: a campaign of 1,000 runs of 10 s on 2 workers within 5 minutes on this machine.
+CAMPAIGN_RUNS, CAMPAIGN_RUN_SEC, TARGET_CAMPAIGN_MIN = 1000, 10.0, 5.0
 
 
 def bench_run(index: int, common: dict) -> tuple[float, float, float]:
@@ -56,7 +58,7 @@ def _batch(client, workers: int, runs: int, common: dict) -> dict:
             "cpu_share": cpu_share}
 
 
-def bench_campaign(json: bool = False, runs: int = 12, duration_sec: float = 4.0,
+def bench_campaign(json: bool = False, runs: int = 8, duration_sec: float = CAMPAIGN_RUN_SEC,
                    rounds: int = 3) -> dict:
     """Measures and prints campaign throughput with 1 and 2 local workers.
 
@@ -91,10 +93,15 @@ def bench_campaign(json: bool = False, runs: int = 12, duration_sec: float = 4.0
                 "cpu_share": statistics.median(b["cpu_share"] for b in batches[workers])}
 
     one, two = figure(1), figure(2)
+    # Whole runs were timed (building, simulating, summarizing), so the throughput carries the
+    # per-run costs of a campaign of runs this long.
+    projected_min = CAMPAIGN_RUNS * CAMPAIGN_RUN_SEC / two["sim_s_per_wall_s"] / 60.0
     result = {"benchmark": "campaign", "duration_s": duration_sec, "runs": runs,
               "one_worker": one, "two_workers": two,
               "speedup": two["sim_s_per_wall_s"] / one["sim_s_per_wall_s"],
-              "target_speedup": TARGET_SPEEDUP}
+              "target_speedup": TARGET_SPEEDUP,
+              "campaign_1000_runs_min": projected_min,
+              "target_campaign_1000_runs_min": TARGET_CAMPAIGN_MIN}
     if json:
         print(json_module.dumps(result, indent=2))
     else:
@@ -104,6 +111,9 @@ def bench_campaign(json: bool = False, runs: int = 12, duration_sec: float = 4.0
                   f"(median of {rounds}: {figure['simulated_s']:.0f} s in "
                   f"{figure['wall_s']:.1f} s; range {figure['min']:.1f} - {figure['max']:.1f})")
         print(f"  speedup    {result['speedup']:7.2f}x  (target >= {TARGET_SPEEDUP}x)")
+        print(f"  {CAMPAIGN_RUNS:,} runs of {CAMPAIGN_RUN_SEC:g} s on 2 workers: "
+              f"{projected_min:.1f} min at this throughput (target <= "
+              f"{TARGET_CAMPAIGN_MIN:g} min)")
         share = two["cpu_share"]
         if share < 0.9:
             print(f"  note: the two workers got {100 * share:.0f} % of a core each inside their "
