@@ -538,14 +538,6 @@ class ChassisKinematics:
         v = self._v
         return [float(value) for value in state[v:v + 6]]
 
-    def velocities(self, state) -> tuple[np.ndarray, np.ndarray]:
-        """w_WC and v_WCo, both in the world frame."""
-        if not self._floating:
-            return np.zeros(3), np.zeros(3)
-        v = self._v
-        return (np.array([state[v], state[v + 1], state[v + 2]]),
-                np.array([state[v + 3], state[v + 4], state[v + 5]]))
-
 
 def imu_pose_in_chassis(model: TumblerModel) -> RigidTransform:
     """Where the URDF's `imu` frame sits on the chassis."""
