@@ -158,6 +158,11 @@ def bench_analyze(runs: int = 5) -> dict:
             "spectral_radius": float(report.lifted.spectral_radius)}
 
 
+# What each real-time factor target is the goal for (botlab's first specification, issues 2
+# and 3: >= 50x for the plant with every sensor, >= 40x for the whole closed loop).
+TARGET_SOURCE = {"plant": "the plant with every sensor", "balance": "the whole closed loop"}
+
+
 def format_bench(result: dict) -> str:
     """A human-readable report of a benchmark result."""
     if result["benchmark"] == "analyze":
@@ -171,6 +176,10 @@ def format_bench(result: dict) -> str:
     lines.append(f"  real-time factor          {result['realtime_factor']:7.2f}x  "
                  f"(min {runs['min']:.2f}, max {runs['max']:.2f}; "
                  f"target >= {result['target_realtime_factor']:.0f}x)")
+    if result["benchmark"] in TARGET_SOURCE:
+        lines.append(f"  (the target is botlab's goal for {TARGET_SOURCE[result['benchmark']]} "
+                     f"on a 2-core machine, set when the model was first specified; a real-time "
+                     f"factor of 40x simulates 10 s in 0.25 s)")
     if "chip_realtime_factor" in result:
         lines.append(f"  the emulated chip alone   {result['chip_realtime_factor']:7.2f}x  "
                      f"({100 * result['chip_share_of_wall']:.0f} % of the wall time; "

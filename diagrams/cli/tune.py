@@ -1,13 +1,16 @@
 """``botlab tune``: pick the Tumbller's balance gains three ways and draw where they land.
 
-    botlab tune zn|recipe|lqr|sweep [--out DIR] [--config FILE] [--json]
+    botlab tune zn|recipe|lqr|sweep|optimize [--out DIR] [--config FILE] [--json]
     botlab tune zn|recipe --export-sketch SKETCH_DIR --out NEW_DIR
+    botlab tune optimize [options] [--export-sketch SKETCH_DIR] [--out STUDY_DIR]
 
 ``--export-sketch`` writes a copy of a sketch (botlab's own, or ELEGOO's with its gains in
 ``BalanceCar.h``) to ``NEW_DIR`` with the tuned gains where the sketch defines them
 (`botlab.systems.tumbler.firmware.sketch_export`): the recipe's, or the 3-D Ziegler-Nichols
 set for ``zn``. The plots then go to the default folder. ``botlab balance --firmware NEW_DIR``
-checks the exported firmware before it is flashed.
+checks the exported firmware before it is flashed. With ``optimize``, ``--out`` stays the
+study's folder and the sketch's copy, with the winner's gains, goes to
+``STUDY_DIR/best/<sketch name>``.
 
 - ``zn``: closed-loop Ziegler-Nichols. Ku and Tu with kd_balance = 0 from the lifted model and
   from the 3-D simulation, the classic gains mapped onto kp_balance / kd_balance, and their
@@ -20,6 +23,10 @@ checks the exported firmware before it is flashed.
   tests.
 - ``sweep``: the lifted model's stable regions for (kp_balance, kd_balance) and
   (kp_speed, ki_speed) with the firmware's gains and the seed's kd = 0.1 kp line.
+- ``optimize``: the seed's "auto-tuning": a resumable Optuna search over the cascade's gains,
+  each candidate checked against a margin floor in the lifted model and scored by 3-D
+  simulations on Dask (`botlab.diagrams.cli.tune_optimize`,
+  `botlab.diagrams.tumbler.studies.optimize`).
 
 Every command prints its numbers (``--json``: one JSON object) and writes PNG plots to
 ``--out`` (default ``botlab_output/tune/<command>``). See `botlab.diagrams.tumbler.studies.tuning`.
@@ -34,10 +41,14 @@ from pathlib import Path
 
 import numpy as np
 
+from botlab.diagrams.cli import tune_optimize
+from botlab.diagrams.cli.common import out_dir_argument
 from botlab.diagrams.output_folder import DEFAULT_OUT
 from botlab.systems.config import ConfigError
 
 TUNE_COMMANDS = ("zn", "recipe", "lqr", "sweep")
+# `optimize` has its own options and output (botlab.diagrams.cli.tune_optimize).
+TUNE_CHOICES = (*TUNE_COMMANDS, "optimize")
 
 
 def add_commands(subparsers) -> argparse.ArgumentParser:
@@ -50,19 +61,22 @@ def add_commands(subparsers) -> argparse.ArgumentParser:
         The subcommand's parser; its ``func`` default is `run_tune`.
     """
     parser = subparsers.add_parser(
-        "tune", help="tune the balance gains: Ziegler-Nichols, the seed's recipe, LQR, sweeps",
+        "tune", help="tune the balance gains: Ziegler-Nichols, the seed's recipe, LQR, sweeps, "
+                     "optimization",
         description="Pick the Tumbller's balance gains (closed-loop Ziegler-Nichols, the seed's "
-                    "recipe, an LQR baseline) or sweep the stable regions; print the gains and "
-                    "write plots.")
-    parser.add_argument("which", choices=TUNE_COMMANDS, help="what to do")
-    parser.add_argument("--out", default=None, metavar="DIR",
+                    "recipe, an LQR baseline, a search over simulations) or sweep the stable "
+                    "regions; print the gains and write plots.")
+    parser.add_argument("which", choices=TUNE_CHOICES, help="what to do")
+    parser.add_argument("--out", type=out_dir_argument, default=None, metavar="DIR",
                         help=f"where to write the plots (default {DEFAULT_OUT / 'tune'}/<which>)")
     parser.add_argument("--config", default=None, metavar="FILE",
                         help="YAML robot configuration (only the keys it changes)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--export-sketch", default=None, metavar="SKETCH_DIR",
                         help="zn, recipe: write a copy of this Arduino sketch with the tuned "
-                             "gains to --out NEW_DIR (botlab's sketch or ELEGOO's BalanceCar.h)")
+                             "gains to --out NEW_DIR (botlab's sketch or ELEGOO's BalanceCar.h); "
+                             "optimize: the winner's, to the study's best/<sketch name>")
+    tune_optimize.add_arguments(parser)
     parser.set_defaults(func=run_tune)
     return parser
 
@@ -71,18 +85,14 @@ def run_tune(args) -> int:
     """``botlab tune``; returns the exit status (2 for a bad config)."""
     from botlab.systems.tumbler.config import load_tumbler_config
 
-    try:
-        config = load_tumbler_config(args.config)
-    except (ConfigError, ValueError) as error:
-        print(f"botlab tune: error: {error}", file=sys.stderr)
-        return 2
+    config = load_tumbler_config(args.config, flag="--config")
     export = getattr(args, "export_sketch", None)
     if export is not None:
-        if args.which not in ("zn", "recipe"):
+        if args.which not in ("zn", "recipe", "optimize"):
             print(f"botlab tune: error: tune {args.which} has no cascade gains to put in a "
-                  f"sketch; --export-sketch goes with zn or recipe", file=sys.stderr)
+                  f"sketch; --export-sketch goes with zn, recipe or optimize", file=sys.stderr)
             return 2
-        if args.out is None:
+        if args.which != "optimize" and args.out is None:
             print("botlab tune: error: --export-sketch needs --out NEW_DIR, the folder for "
                   "the sketch's copy", file=sys.stderr)
             return 2
@@ -90,6 +100,8 @@ def run_tune(args) -> int:
             print(f"botlab tune: error: {export}: not a sketch folder (no .ino file in it)",
                   file=sys.stderr)
             return 2
+    if args.which == "optimize":
+        return tune_optimize.run_optimize(args, config)
     out = (DEFAULT_OUT / "tune" / args.which if args.out is None or export is not None
            else Path(args.out))
     report, text = tune_report(args.which, config, out)

@@ -1,11 +1,12 @@
 """One run of the Tumbller as `botlab balance` makes it: the unit of campaigns, envelopes, faults.
 
 A `Scenario` is what a run adds to the robot's configuration: the lean it is let go at, how long
-it runs, the noise seed, an optional push and whether the firmware's once-a-second battery check
-runs. `simulate_scenario` runs it exactly as `botlab.diagrams.tumbler.runs.balance.simulate_tumbler`
-does (the same diagram, start and one-second steps), so a run re-made with ``botlab balance
---config`` gives the same numbers; between those steps it can stop a run that exceeds a wall-clock
-limit and apply the battery check, which the firmware runs in ``loop()``, between interrupts.
+it runs, the noise seed, an optional push, an optional remote key script and whether the
+firmware's once-a-second battery check runs. `simulate_scenario` runs it exactly as
+`botlab.diagrams.tumbler.runs.balance.simulate_tumbler` does (the same diagram, start and
+one-second steps), so a run re-made with ``botlab balance --config`` gives the same numbers;
+between those steps it can stop a run that exceeds a wall-clock limit and apply the battery
+check, which the firmware runs in ``loop()``, between interrupts.
 """
 
 import math
@@ -15,25 +16,25 @@ from dataclasses import dataclass
 import numpy as np
 
 from botlab.diagrams.tumbler.runs.balance import (
-    FALLEN_DEG,
     TumblerRun,
     prepare_tumbler,
     summarize,
     tick_table,
 )
 from botlab.systems.config import ConfigError, require_non_negative, require_positive
-from botlab.systems.tumbler.body_motion import MOTION_FIELDS
+from botlab.systems.tumbler.body_motion import floor_clearance_m
 from botlab.systems.tumbler.config import TumblerConfig
 from botlab.systems.tumbler.drive_train import analog_write_duty, battery_voltage
 from botlab.systems.tumbler.firmware.balance_cascade import (
     LOW_BATTERY_CHECK_SEC,
+    CascadeState,
     latch_stop,
     low_battery_stop,
 )
+from botlab.systems.tumbler.plant import ChassisKinematics
 from botlab.systems.tumbler.push import PushConfig
+from botlab.systems.tumbler.remote_commands import CommandScript
 
-# A robot that rolls further than this has tipped over sideways (pitch alone does not show it).
-ROLLED_OVER_DEG = 30.0
 # `botlab balance --push N,AT_S,DURATION_S` pushes at this height, forward (or back, N < 0).
 BALANCE_PUSH_HEIGHT_M = PushConfig().height_m
 
@@ -58,6 +59,8 @@ class Scenario:
     # botlab.systems.tumbler.firmware.balance_cascade). Off by default, as in `botlab balance`,
     # which does not run it.
     low_battery_cutoff: bool = False
+    # An optional Bluetooth remote script (`botlab balance --commands FILE`); None: no keys.
+    commands: CommandScript | None = None
 
     def check(self, path: str) -> None:
         """Raises `ConfigError` for a lean, length or seed that cannot be run."""
@@ -67,6 +70,8 @@ class Scenario:
                               f"got {self.tilt_deg!r}")
         require_positive(path, "duration_sec", self.duration_sec)
         require_non_negative(path, "seed", self.seed)
+        if self.commands is not None:
+            self.commands.check(f"{where}.commands")
 
 
 def simulate_scenario(config: TumblerConfig, scenario: Scenario,
@@ -78,9 +83,11 @@ def simulate_scenario(config: TumblerConfig, scenario: Scenario,
         config: The robot.
         scenario: The run.
         timeout_sec: Wall-clock limit, checked after every simulated second; None: no limit.
-        stop_when_fallen: End the run at the first whole second at which the robot lies past
-            30 deg of pitch or roll. The verdict (`passed`) is the same, the run cheaper (a
-            robot on the floor is the slowest to simulate); the summary covers the shorter run.
+        stop_when_fallen: End the run at the first whole second by which the verdict is
+            settled: the firmware has latched STOP or the body has touched the floor (see
+            `botlab.diagrams.tumbler.runs.balance.judge`). The verdict (`passed`) is the same,
+            the run cheaper (a robot on the floor is the slowest to simulate); the summary
+            covers the shorter run.
 
     Returns:
         The run's table and summary; with the battery check on, the summary also has
@@ -91,7 +98,8 @@ def simulate_scenario(config: TumblerConfig, scenario: Scenario,
     """
     scenario.check("scenario")
     started = time.perf_counter()
-    run = prepare_tumbler(config, scenario.tilt_deg, scenario.push, None, scenario.seed)
+    run = prepare_tumbler(config, scenario.tilt_deg, scenario.push, scenario.commands,
+                          scenario.seed)
     simulator, handles = run.simulator, run.handles
     root = simulator.get_mutable_context()
     low_battery_at = None
@@ -107,7 +115,7 @@ def simulate_scenario(config: TumblerConfig, scenario: Scenario,
             if low_battery_stop(float(volts)):
                 low_battery_at = t
                 latch_stop(handles.cascade.GetMyMutableContextFromRoot(root))
-        if stop_when_fallen and t < scenario.duration_sec and _lies_fallen(simulator, root):
+        if stop_when_fallen and t < scenario.duration_sec and _has_fallen(handles, root):
             break
         if timeout_sec is not None and time.perf_counter() - started > timeout_sec:
             raise RunTimeout(f"run exceeded its {timeout_sec:g} s wall-clock limit at "
@@ -121,16 +129,19 @@ def simulate_scenario(config: TumblerConfig, scenario: Scenario,
         summary["push_impulse_n_s"] = scenario.push.impulse_n_s
     if scenario.low_battery_cutoff:
         summary["low_battery_stop_at_s"] = low_battery_at
-    summary["max_abs_roll_deg"] = float(np.max(np.abs(table["roll_deg"])))
     return TumblerRun(table=table, summary=summary, config=run.config)
 
 
-def _lies_fallen(simulator, root) -> bool:
-    """Whether the robot leans or rolls past `FALLEN_DEG` / `ROLLED_OVER_DEG` now."""
-    motion = simulator.get_system().GetOutputPort("motion").Eval(root)
-    pitch = motion[MOTION_FIELDS.index("pitch_deg")]
-    roll = motion[MOTION_FIELDS.index("roll_deg")]
-    return abs(pitch) > FALLEN_DEG or abs(roll) > ROLLED_OVER_DEG
+def _has_fallen(handles, root) -> bool:
+    """Whether the verdict is already "fell": STOP has latched or the body is on the floor."""
+    if handles.cascade is not None:
+        state = handles.cascade.GetMyContextFromRoot(root).get_discrete_state_vector()
+        if state.GetAtIndex(CascadeState._fields.index("stopped")) > 0.5:
+            return True
+    plant_context = handles.plant.GetMyContextFromRoot(root)
+    state = handles.plant.GetPositionsAndVelocities(plant_context)
+    return floor_clearance_m(ChassisKinematics(handles.model), handles.model.chassis_corners_m,
+                             state) <= 0.0
 
 
 def _on_check_grid(t: float) -> bool:
@@ -156,15 +167,14 @@ def _log_running_down_battery(table, handles, context, config: TumblerConfig) ->
 
 
 def passed(summary: dict) -> bool:
-    """The campaign's verdict: the robot stayed up and the firmware never stopped it.
+    """The verdict of campaigns, envelopes and fault studies: ``botlab balance``'s.
 
-    Stayed up: |pitch| below 30 deg (`botlab.diagrams.tumbler.runs.balance.FALLEN_DEG`) and |roll|
-    below 30 deg the whole run; the firmware's STOP (fall cut-off or low battery) counts as a
-    failure, since the robot then falls.
+    The robot balanced (`botlab.diagrams.tumbler.runs.balance.judge`): the firmware never
+    latched STOP (fall cut-off or low battery), the body never touched the floor, and the run
+    ended with |pitch| and |roll| within 30 deg.
     """
     return bool(summary["balanced"] and summary.get("stopped_at_s") is None
-                and summary.get("low_battery_stop_at_s") is None
-                and summary.get("max_abs_roll_deg", 0.0) < ROLLED_OVER_DEG)
+                and summary.get("low_battery_stop_at_s") is None)
 
 
 def balance_command(config_path: str, scenario: Scenario) -> tuple[str, str | None]:
@@ -194,5 +204,8 @@ def balance_command(config_path: str, scenario: Scenario) -> tuple[str, str | No
         parts.append(f"--push={sign * push.force_n!r},{push.at_sec!r},{push.duration_sec!r}")
     if scenario.low_battery_cutoff:
         notes.append("the firmware's low-battery check (botlab balance does not run it)")
+    if scenario.commands is not None and scenario.commands.steps:
+        notes.append("the remote's key script (save scenario.commands as a file and add "
+                     "--commands FILE)")
     note = ("botlab balance cannot express " + "; ".join(notes)) if notes else None
     return " ".join(parts), note
