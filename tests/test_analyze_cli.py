@@ -71,16 +71,18 @@ def test_an_unstable_loop_has_growth_times_and_no_margins(tmp_path, capsys):
         assert report[key] is None, key
     growing = report["unstable_modes"]
     assert len(growing) == 2 and all(mode["magnitude"] > 1.0 for mode in growing)
-    # |z| = 1.086 per 40 ms: e-fold growth in 0.04 / ln(1.086) = 0.485 s, at 1.07 Hz.
-    assert growing[0]["growth_time_s"] == pytest.approx(0.04 / np.log(1.08596), rel=1e-3)
-    assert growing[0]["frequency_hz"] == pytest.approx(1.07, abs=0.01)
+    # |z| = 1.0824 per 40 ms: e-fold growth in 0.04 / ln(1.0824) = 0.505 s, at 1.05 Hz (on the
+    # datasheet motor, before issue 18's defaults: 1.086, 0.485 s, 1.07 Hz; the kit motor's
+    # larger back-EMF damping slows the weak loop's growth).
+    assert growing[0]["growth_time_s"] == pytest.approx(0.04 / np.log(1.08237), rel=1e-3)
+    assert growing[0]["frequency_hz"] == pytest.approx(1.05, abs=0.01)
     assert all(mode["time_constant_s"] is None or mode["time_constant_s"] >= 0.0
                for mode in report["modes"])
     assert main(["analyze", "--config", str(config)]) == 0
     text = capsys.readouterr().out
     assert "gain margin" not in text and "phase margin" not in text
     assert "2 eigenvalues on or outside the unit circle" in text
-    assert "grows by a factor e every 0.485 s" in text and "time constant -" not in text
+    assert "grows by a factor e every 0.505 s" in text and "time constant -" not in text
 
 
 def test_seed_preset(capsys):
