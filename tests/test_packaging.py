@@ -82,7 +82,8 @@ def test_an_installed_wheel_runs_outside_the_clone(wheel, tmp_path):
 # Import name -> the distribution pyproject.toml must declare; pyarrow is optional (the
 # campaign writes results.parquet only when it is installed).
 DISTRIBUTION_OF = {"pydrake": "drake", "dask": "dask", "numpy": "numpy",
-                   "matplotlib": "matplotlib", "yaml": "pyyaml", "optuna": "optuna"}
+                   "matplotlib": "matplotlib", "yaml": "pyyaml", "optuna": "optuna",
+                   "scipy": "scipy"}
 OPTIONAL_IMPORTS = {"pyarrow"}
 
 
