@@ -83,7 +83,7 @@ def test_an_installed_wheel_runs_outside_the_clone(wheel, tmp_path):
 # campaign writes results.parquet only when it is installed).
 DISTRIBUTION_OF = {"pydrake": "drake", "dask": "dask", "numpy": "numpy",
                    "matplotlib": "matplotlib", "yaml": "pyyaml", "optuna": "optuna",
-                   "scipy": "scipy"}
+                   "scipy": "scipy", "cv2": "opencv-python-headless"}
 OPTIONAL_IMPORTS = {"pyarrow"}
 
 

@@ -3,6 +3,7 @@
     botlab campaign --runs N [--vary FILE] [--scheduler ADDRESS] [--workers K] [--seed S]
                     [--out DIR] [--json] [--config FILE] [--timeout SEC] [--worst K]
     botlab envelope [--out DIR] [--workers K] [--scheduler ADDRESS] [--json]
+                    [--estimator firmware|ekf]
     botlab faults [--out DIR] [--workers K] [--scheduler ADDRESS] [--json]
 
 and, for each, ``--scheduler-timeout SEC`` and ``--dashboard-address HOST:PORT``.
@@ -91,6 +92,8 @@ def add_commands(subparsers) -> None:
                     "directions and of initial tilts; write a table and a plot.")
     envelope.add_argument("--out", type=out_dir_argument, default=None, metavar="DIR",
                           help=f"output directory (default {DEFAULT_OUT / 'envelope'})")
+    envelope.add_argument("--estimator", default="firmware", metavar="NAME",
+                          help="the filter the cascade reads: firmware (default) or ekf")
     _add_cluster_options(envelope)
     envelope.set_defaults(func=run_envelope_command)
 
@@ -132,7 +135,8 @@ def run_envelope_command(args) -> int:
     from botlab.diagrams.tumbler.studies.envelope import format_envelope, run_envelope
 
     out = Path(args.out) if args.out is not None else DEFAULT_OUT / "envelope"
-    report = run_envelope(out, cluster=_cluster(args), progress=not args.json)
+    report = run_envelope(out, cluster=_cluster(args), progress=not args.json,
+                          estimator=args.estimator)
     if args.json:
         print(json.dumps(report, indent=2))
     else:

@@ -32,6 +32,14 @@ from botlab.systems.tumbler.drive_train import (
     battery_voltage,
     open_circuit_voltage,
 )
+from botlab.systems.tumbler.ekf_model import ESTIMATED_STATES
+from botlab.systems.tumbler.extended_kalman_filter import (
+    INNOVATION_FIELDS,
+    EkfFilterState,
+    aligned_ekf_state,
+    covariance_of,
+    set_ekf_state,
+)
 from botlab.systems.tumbler.firmware.avr_chip_system import (
     CHIP_FIELDS,
     ChipSession,
@@ -42,6 +50,7 @@ from botlab.systems.tumbler.firmware.balance_cascade import CascadeStateVector
 from botlab.systems.tumbler.firmware.kalman_filter import KalmanStateVector, to_state_vector
 from botlab.systems.tumbler.lqr_controller import LqrStateVector
 from botlab.systems.tumbler.plant import (
+    WHEEL_JOINTS,
     ChassisKinematics,
     build_tumbler_plant,
     imu_pose_in_chassis,
@@ -72,6 +81,16 @@ LOG_COLUMNS = (
     "forward_speed_m_s", "battery_v", "stopped", "ax", "ay", "az", "gx", "gy", "gz",
     "enc_left", "enc_right", "balance_out", "speed_out", "rotation_out", "roll_deg",
     "body_clearance_m",
+) + (
+    # With the EKF (`--estimator ekf`, or beside the firmware's filter): its estimate, the
+    # diagonal of its covariance (ekf_var_<state>, the state's unit squared), the innovation of
+    # its last update and its NIS. Like pitch_est_deg, a row holds the estimate of the tick
+    # before. And the wheels' angles relative to the body (the truth the EKF's x is compared
+    # with).
+    ("ekf_pitch_deg",) + tuple(f"ekf_{name}" for name in ESTIMATED_STATES)
+    + tuple(f"ekf_var_{name}" for name in ESTIMATED_STATES)
+    + tuple(f"ekf_{name}" for name in INNOVATION_FIELDS)
+    + ("ekf_nis", "ekf_disturbed", "wheel_angle_left_rad", "wheel_angle_right_rad")
 )
 # Why a run fell (`judge`), as the summary's ``fell_because`` says it.
 FELL_STOP = "firmware STOP"
@@ -117,12 +136,18 @@ def prepare_tumbler(config: TumblerConfig, tilt_deg: float = 5.0,
                     seed: int = 0, controller: str = "firmware",
                     pwm: tuple[float, float] | None = None, meshcat=None,
                     live: bool = False,
-                    firmware: str | FirmwareProgram | None = None) -> PreparedRun:
+                    firmware: str | FirmwareProgram | None = None, estimator: str = "firmware",
+                    with_ekf: bool = False,
+                    wheel_angles_rad: tuple[float, float] | None = None) -> PreparedRun:
     """Builds the diagram and puts the robot at rest at a lean, as `simulate_tumbler` runs it.
 
     Applies the start-up (``config.startup``): the optional gyro calibration and the hold that
-    settles the Kalman filter before the robot is let go at t = 0. ``live`` drives it from
-    ``meshcat``'s page (see `botlab.diagrams.tumbler.wiring.build_tumbler`).
+    settles the Kalman filter before the robot is let go at t = 0; an EKF starts from a static
+    alignment on the same held samples (`aligned_ekf_state`). ``live`` drives it from
+    ``meshcat``'s page; ``estimator`` and ``with_ekf`` choose the filters (see
+    `botlab.diagrams.tumbler.wiring.build_tumbler`). ``wheel_angles_rad`` turns the wheels
+    (left, right) on their axles before the start; by default they start at 0, on an encoder
+    edge, where a real robot's wheels start anywhere between two.
 
     With ``controller="chip"``, ``firmware`` (a sketch folder, ELF, HEX, ``default`` or a
     loaded program) runs on the emulated chip: it boots and is held through the same start-up
@@ -150,7 +175,8 @@ def prepare_tumbler(config: TumblerConfig, tilt_deg: float = 5.0,
     try:
         diagram, handles = build_tumbler(config, controller=controller, pwm=pwm,
                                          commands=commands, push=push, meshcat=meshcat,
-                                         live=live, chip=session)
+                                         live=live, chip=session, estimator=estimator,
+                                         with_ekf=with_ekf)
     except BaseException:
         if session is not None:
             session.close()
@@ -161,13 +187,21 @@ def prepare_tumbler(config: TumblerConfig, tilt_deg: float = 5.0,
     diagram.SetRandomContext(context, RandomGenerator(seed))
     plant_context = handles.plant.GetMyMutableContextFromRoot(context)
     set_pose(handles.model, plant_context, pitch_rad=tilt_rad)
+    if wheel_angles_rad is not None:
+        for name, angle in zip(WHEEL_JOINTS, wheel_angles_rad, strict=True):
+            handles.plant.GetJointByName(name).set_angle(plant_context, float(angle))
     held_ticks = held_tick_count(startup.held_sec, config.timing.tick_period_sec)
-    if handles.kalman is not None and held_ticks > 0:
+    if held_ticks > 0 and (handles.kalman is not None or handles.ekf is not None):
         held = held_imu_samples(config.imu, imu_pose_in_chassis(handles.model).rotation(),
                                 tilt_rad, held_ticks, seed + 1)
-        settled = settled_kalman_state(config.kalman, held)
-        handles.kalman.GetMyMutableContextFromRoot(context).SetDiscreteState(
-            to_state_vector(settled, float))
+        if handles.kalman is not None:
+            settled = settled_kalman_state(config.kalman, held)
+            handles.kalman.GetMyMutableContextFromRoot(context).SetDiscreteState(
+                to_state_vector(settled, float))
+        if handles.ekf is not None:
+            ekf = handles.ekf
+            set_ekf_state(ekf, context, aligned_ekf_state(ekf.model, ekf.config, ekf.noise,
+                                                          held))
     try:
         simulator.Initialize()
     except BaseException:
@@ -208,7 +242,9 @@ def simulate_tumbler(config: TumblerConfig, tilt_deg: float = 5.0, duration_sec:
                      pwm: tuple[float, float] | None = None, progress: bool = False,
                      meshcat=None, replay: bool = False, live: bool = False,
                      realtime_rate: float = 0.0,
-                     firmware: str | FirmwareProgram | None = None) -> TumblerRun:
+                     firmware: str | FirmwareProgram | None = None, estimator: str = "firmware",
+                     with_ekf: bool = False,
+                     wheel_angles_rad: tuple[float, float] | None = None) -> TumblerRun:
     """Simulates the robot from rest at a lean and summarizes the run.
 
     Args:
@@ -234,6 +270,10 @@ def simulate_tumbler(config: TumblerConfig, tilt_deg: float = 5.0, duration_sec:
             with ``commands=`` and ``push=``.
         realtime_rate: The simulator's target real-time rate; 0 runs as fast as it can, 1 in
             real time (for a live run).
+        estimator: "firmware" or "ekf": which filter the controller reads.
+        with_ekf: Run the EKF beside the firmware's filter (logged, feeding nothing).
+        wheel_angles_rad: The wheels' angles on their axles at the start (see
+            `prepare_tumbler`).
         firmware: With ``controller="chip"``: the program for the emulated chip (a sketch
             folder, ELF, HEX or ``default``). The summary then has a ``firmware`` block (the
             chip's timing) and ``run.extra["chip"]`` is the `ChipSession` (serial output,
@@ -252,10 +292,12 @@ def simulate_tumbler(config: TumblerConfig, tilt_deg: float = 5.0, duration_sec:
 
         meshcat = recording_meshcat()
     run = prepare_tumbler(config, tilt_deg, push, commands, seed, controller, pwm, meshcat,
-                          live=live, firmware=firmware)
+                          live=live, firmware=firmware, estimator=estimator, with_ekf=with_ekf,
+                          wheel_angles_rad=wheel_angles_rad)
     try:
         return _simulate_prepared(run, config, tilt_deg, duration_sec, push, seed, controller,
-                                  progress, meshcat, watched, replay, live, realtime_rate)
+                                  progress, meshcat, watched, replay, live, realtime_rate,
+                                  estimator)
     finally:
         if run.chip is not None:
             run.chip.close()
@@ -264,7 +306,7 @@ def simulate_tumbler(config: TumblerConfig, tilt_deg: float = 5.0, duration_sec:
 def _simulate_prepared(run: PreparedRun, config: TumblerConfig, tilt_deg: float,
                        duration_sec: float, push, seed: int, controller: str, progress: bool,
                        meshcat, watched: bool, replay: bool, live: bool,
-                       realtime_rate: float) -> TumblerRun:
+                       realtime_rate: float, estimator: str = "firmware") -> TumblerRun:
     """`simulate_tumbler` once the run is prepared."""
     simulator = run.simulator
     simulator.set_target_realtime_rate(realtime_rate)
@@ -290,7 +332,7 @@ def _simulate_prepared(run: PreparedRun, config: TumblerConfig, tilt_deg: float,
     table = tick_table(run.handles, simulator.get_context())
     summary = summarize(table, None if controller == "open_loop" else config.gains.fall_angle_deg)
     summary.update(tilt_deg=tilt_deg, duration_s=duration_sec, seed=seed,
-                   controller=controller)
+                   controller=controller, estimator=estimator)
     if push is not None:
         summary.update(push_impulse_n_s=push.impulse_n_s, push_force_n=push.force_n,
                        push_at_s=push.at_sec, push_duration_s=push.duration_sec)
@@ -419,6 +461,8 @@ def tick_table(handles, context) -> dict[str, np.ndarray]:
     table["yaw_deg"] = np.degrees(np.unwrap(np.radians(table["yaw_deg"])))
     rates = wheel_selector(handles.plant, "rate") @ state
     table["wheel_rate_left"], table["wheel_rate_right"] = rates[0], rates[1]
+    angles = wheel_selector(handles.plant, "angle") @ state
+    table["wheel_angle_left_rad"], table["wheel_angle_right_rad"] = angles[0], angles[1]
     # The hold shows tick k's sample from tick k + 1 on; move it back to its own row.
     raw = data("imu_sample")
     raw = np.concatenate((raw[:, 1:], raw[:, -1:]), axis=1)
@@ -459,7 +503,21 @@ def tick_table(handles, context) -> dict[str, np.ndarray]:
         lqr = data("lqr")
         for name in ("stopped", "balance_out", "rotation_out"):
             table[name] = lqr[LqrStateVector.get_fields().index(name)]
+    if handles.ekf is not None:
+        _ekf_columns(table, data("ekf"))
     return table
+
+
+def _ekf_columns(table: dict, ekf: np.ndarray) -> None:
+    """The EKF's logged state as columns (see `LOG_COLUMNS`)."""
+    # Every field of the filter's state (the whole covariance too, for NEES); log.csv keeps
+    # those LOG_COLUMNS names.
+    for i, name in enumerate(EkfFilterState.get_fields()):
+        table[f"ekf_{name}"] = ekf[i]
+    table["ekf_pitch_deg"] = np.degrees(table["ekf_pitch_rad"])
+    variances = np.array([np.diag(covariance_of(column)) for column in ekf.T])
+    for i, name in enumerate(ESTIMATED_STATES):
+        table[f"ekf_var_{name}"] = variances[:, i]
 
 
 def judge(table: dict[str, np.ndarray], firmware: bool = True) -> dict:
