@@ -307,7 +307,8 @@ def test_the_default_studys_winner_catches_a_larger_push_than_the_stock_gains(cl
     stock = largest_push(TumblerConfig(), client, seed=0, height_m=0.04)
     winner = largest_push(dataclasses.replace(TumblerConfig(), gains=dataclasses.replace(
         TumblerConfig().gains, **DEFAULT_STUDY_WINNER)), client, seed=0, height_m=0.04)
-    # The stock gains catch 3.625 N for 0.1 s at the CoM, forward and back, and fall at 3.75 N
-    # (the envelope's bisection, 0.02 N s); the winner catches 3.75 N both ways.
-    assert stock == (3.625, 3.625)
+    # The stock gains catch 3.25 N for 0.1 s at the CoM, forward and back (the envelope's
+    # bisection, 0.02 N s) on the kit motor; 3.625 N on the datasheet motor, on which the
+    # default study found the winner (it caught 3.75 N there).
+    assert stock == (3.25, 3.25)
     assert winner[0] > stock[0] and winner[1] > stock[1]
