@@ -71,11 +71,11 @@ def test_timing_is_measured_on_the_chip(from_5_deg):
     assert firmware["balance_isr_max_ms"] < 3.5
     # getMotion6 on the bus: 157 SCL periods at 100 kHz plus the Wire interrupt between bytes.
     assert 1.6 < firmware["imu_read_ms"] < 1.75
-    # Against the 1.86 ms FirmwareTiming assumes: the chip writes the PWM about 0.6 ms later
-    # after its tick (2.46 ms), 0.3 ms later after its read (2.18 ms on average).
-    assert firmware["python_latency_ms"] == pytest.approx(1.86)
-    assert firmware["latency_ms"] - firmware["python_latency_ms"] > 0.4
-    assert 2.0 < firmware["sample_to_pwm_ms"]["mean"] < 2.4
+    # FirmwareTiming's default is the chip's mean read-to-PWM delay (2.18 ms); from the tick
+    # (the interrupt) the chip takes 0.28 ms more, the I2C write of the register pointer.
+    assert firmware["python_latency_ms"] == pytest.approx(2.18)
+    assert firmware["sample_to_pwm_ms"]["mean"] == pytest.approx(2.18, abs=0.05)
+    assert 2.3 < firmware["latency_ms"] < 2.6
     # The plant is sampled within 50 us of the chip's read, the PWM reaches the drive train
     # within 50 us of its write.
     assert firmware["sample_skew_max_us"] < 50

@@ -264,7 +264,7 @@ def test_the_source_plays_row_k_during_tick_k():
                                           log.encoder_pulses[k])
             np.testing.assert_array_equal(source.GetOutputPort("command").Eval(context),
                                           log.command[k])
-    assert math.isclose(timing.latency_sec, 1.86e-3)
+    assert math.isclose(timing.latency_sec, 2.18e-3)
 
 
 def test_a_serial_log_with_a_time_column_replays_the_same(tmp_path):

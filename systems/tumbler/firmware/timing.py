@@ -34,10 +34,13 @@ class FirmwareTiming:
     # register byte: 1 + 2 * 9 bits) and read 14 data bytes (repeated START, address byte,
     # 14 bytes, STOP: 1 + 15 * 9 + 1 bits). 19 + 137 = 156 bit times.
     i2c_read_bits: int = 156
-    # Soft-float on an ATmega328P at 16 MHz: avr-libc's atan2 costs a few thousand cycles and the
-    # filter about 30 float operations of roughly 100 to 500 cycles each. An estimate, not a
-    # measurement: about 0.25 ms for the conversions and the Kalman filter.
-    filter_compute_sec: float = 0.25e-3
+    # Soft-float on an ATmega328P at 16 MHz: the conversions (atan2 among them) and the Kalman
+    # filter. Measured on the emulated chip (botlab balance --firmware default): the chip writes
+    # its PWM 2.18 ms after its MPU6050 read on average (2.08 to 2.29 ms; every 8th tick, with
+    # the speed loop, the latest), so this share makes latency_sec that mean; the reference
+    # measured the Kalman filter's Angle() at about 0.55 ms. (It was an estimate of 0.25 ms,
+    # which put the PWM 0.32 ms early.)
+    filter_compute_sec: float = 0.57e-3
     # The PD, PI and PWM mix: about 20 float operations, roughly 0.05 ms (estimate as above).
     control_compute_sec: float = 0.05e-3
 
@@ -53,7 +56,7 @@ class FirmwareTiming:
 
     @property
     def latency_sec(self) -> float:
-        """Delay from sampling the sensors to the new PWM (1.86 ms with the defaults)."""
+        """Delay from sampling the sensors to the new PWM (2.18 ms with the defaults)."""
         return self.filter_done_sec + self.control_compute_sec
 
     def check(self, path: str) -> None:
