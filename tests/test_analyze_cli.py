@@ -71,10 +71,11 @@ def test_an_unstable_loop_has_growth_times_and_no_margins(tmp_path, capsys):
         assert report[key] is None, key
     growing = report["unstable_modes"]
     assert len(growing) == 2 and all(mode["magnitude"] > 1.0 for mode in growing)
-    # |z| = 1.0824 per 40 ms: e-fold growth in 0.04 / ln(1.0824) = 0.505 s, at 1.05 Hz (on the
-    # datasheet motor, before issue 18's defaults: 1.086, 0.485 s, 1.07 Hz; the kit motor's
-    # larger back-EMF damping slows the weak loop's growth).
-    assert growing[0]["growth_time_s"] == pytest.approx(0.04 / np.log(1.08237), rel=1e-3)
+    # |z| = 1.0826 per 40 ms: e-fold growth in 0.04 / ln(1.0826) = 0.504 s, at 1.05 Hz. The kit
+    # motor's larger back-EMF damping slows the weak loop's growth (the datasheet motor: 1.086,
+    # 0.484 s, 1.07 Hz); the chip's 2.18 ms latency (issue 13) speeds it a little (1.0824,
+    # 0.505 s at the 1.86 ms estimated before).
+    assert growing[0]["growth_time_s"] == pytest.approx(0.04 / np.log(1.08256), rel=1e-3)
     assert growing[0]["frequency_hz"] == pytest.approx(1.05, abs=0.01)
     assert all(mode["time_constant_s"] is None or mode["time_constant_s"] >= 0.0
                for mode in report["modes"])
@@ -82,7 +83,7 @@ def test_an_unstable_loop_has_growth_times_and_no_margins(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "gain margin" not in text and "phase margin" not in text
     assert "2 eigenvalues on or outside the unit circle" in text
-    assert "grows by a factor e every 0.505 s" in text and "time constant -" not in text
+    assert "grows by a factor e every 0.504 s" in text and "time constant -" not in text
 
 
 def test_seed_preset(capsys):

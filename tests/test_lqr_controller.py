@@ -241,14 +241,18 @@ def test_firmware_encoder_rule_lets_the_lqr_robot_wander(monkeypatch):
     design_lqr_as_is = lqr_design.design_lqr
     monkeypatch.setattr(lqr_design, "design_lqr", lambda config: design_lqr_as_is(
         config, LqrWeights(encoder_sign="pwm")))
-    run = simulate_tumbler(TumblerConfig(), tilt_deg=5.0, duration_sec=6.0, seed=SEED,
+    run = simulate_tumbler(TumblerConfig(), tilt_deg=5.0, duration_sec=12.0, seed=SEED,
                            controller="lqr")
-    print(f"\nLQR with the firmware's encoder sign: x drift {run.summary['x_drift_m']:.4f} m")
+    print(f"\nLQR with the firmware's encoder sign: x drift {run.summary['x_drift_m']:.4f} m, "
+          f"farthest {run.summary['max_distance_m']:.4f} m")
     assert run.summary["balanced"] is True
-    # 0.086 m on the datasheet motor; with the kit's dead band most of the small, wrongly
-    # signed PWMs no longer turn the wheels, and the walk is 0.012 m: still four times the
-    # LQR's own 0.003 m (test_lqr_balances_the_3d_robot_from_5_degrees).
-    assert abs(run.summary["x_drift_m"]) > 0.008
+    # 0.086 m in 6 s on the datasheet motor; with the kit's dead band most of the small, wrongly
+    # signed PWMs no longer turn the wheels, and the walk is slow: 0.012 m in 6 s at the 1.86 ms
+    # latency estimated before, 0.006 m in 6 s at the chip's 2.18 ms. Over 12 s it is 0.011 to
+    # 0.015 m from where it was let go at its farthest (seeds 0 to 3; its end point wanders
+    # back), against 0.0043 to 0.005 m with the LQR's own signs over the same 12 s
+    # (test_lqr_balances_the_3d_robot_from_5_degrees: 0.0045 m in 6 s).
+    assert run.summary["max_distance_m"] > 0.008
 
 
 def test_lqr_recovers_a_push():

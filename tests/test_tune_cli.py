@@ -53,15 +53,18 @@ def report_of(which: str, out, config: TumblerConfig | None = None) -> tuple[dic
 def test_sweep_draws_both_stable_regions(tmp_path, capsys):
     assert main(["tune", "sweep", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    # [15, 38] on the datasheet motor: the kit motor's 12 % more torque per count lowers the top.
-    assert "kd = 0.1 kp is stable for kp in [15, 36]" in out
+    # The chip's 2.18 ms latency (issue 13) shrinks the stable region (43 % of the kp x kd grid,
+    # 51 % at the 1.86 ms estimated before) and lowers the top of the seed's rule from 36 to 30;
+    # the kit motor's 12 % more torque per count lowers it too (the datasheet motor: [15, 32],
+    # [15, 38] at 1.86 ms).
+    assert "kd = 0.1 kp is stable for kp in [15, 30]" in out
     assert "its start, kp = 10, is not." in out
     assert f"to {tmp_path}/" in out
     for name in ("stable_region_balance.png", "stable_region_speed.png"):
         assert (tmp_path / name).stat().st_size > 20_000
     report, _ = report_of("sweep", tmp_path)
     assert report["firmware_spectral_radius"] < 1.0
-    assert report["seed_rule_stable_kp"] == [15.0, 36.0]
+    assert report["seed_rule_stable_kp"] == [15.0, 30.0]
     assert 0.0 < report["balance"]["stable_fraction"] < 1.0
 
 
@@ -72,8 +75,10 @@ def test_zn_reports_both_ultimate_points_and_the_mapped_gains(shortened, tmp_pat
     report, text = report_of("zn", tmp_path, smooth)
     assert "closed-loop variant" in text and "lifted model:   Ku =" in text
     linear, simulated = report["linear"], report["simulated"]
-    assert linear["ultimate_gain"] == pytest.approx(91.27, abs=0.1)
-    assert linear["frequency_hz"] == pytest.approx(18.74, abs=0.05)
+    # At the chip's 2.18 ms latency (issue 13); 91.27 and 18.74 Hz at the 1.86 ms estimated
+    # before: the later PWM lowers the ultimate gain and the frequency.
+    assert linear["ultimate_gain"] == pytest.approx(87.05, abs=0.1)
+    assert linear["frequency_hz"] == pytest.approx(18.23, abs=0.05)
     assert simulated["method"] == "3-D simulation"
     assert simulated["ultimate_gain"] == pytest.approx(linear["ultimate_gain"], rel=0.15)
     gains = report["gains_from_linear"]
@@ -141,4 +146,4 @@ def test_runs_as_a_module(tmp_path):
     done = subprocess.run([sys.executable, "-m", "botlab.diagrams.cli", "tune", "sweep", "--json",
                            "--out", str(tmp_path)], capture_output=True, text=True, check=False)
     assert done.returncode == 0, done.stderr
-    assert json.loads(done.stdout)["seed_rule_stable_kp"] == [15.0, 36.0]
+    assert json.loads(done.stdout)["seed_rule_stable_kp"] == [15.0, 30.0]

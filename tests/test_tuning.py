@@ -131,8 +131,10 @@ def test_simulated_ultimate_point_agrees_with_the_lifted_model(smooth_linear, si
 def test_the_kits_dead_band_damps_the_buzz_the_lifted_model_predicts(config, linear):
     """On the default (kit) motor the 3-D robot does not buzz at the lifted model's Ku: the
     Coulomb friction, a relay the linear model leaves out, damps small fast oscillations of the
-    wheels. With kd = 0 the 3-D experiment finds no sustained oscillation up to kp 137 (it falls
-    at 139, 42 % above the lifted Ku of 98); on the datasheet motor the two agree (above)."""
+    wheels. With kd = 0 the 3-D experiment finds no sustained oscillation up to kp 132 (0.07 deg
+    of fast pitch; it falls at 134, 44 % above the lifted Ku of 93 at the chip's 2.18 ms latency;
+    137, 139 and 98 at the 1.86 ms estimated before); on the datasheet motor the two agree
+    (above)."""
     test = OscillationTest()
     kp = 1.15 * linear.ultimate_gain
     run = simulate_tumbler(dataclasses.replace(without_sensor_errors(config),
@@ -249,9 +251,11 @@ def test_every_gain_set_balances_the_step_and_the_push(comparison, linear, loop)
             assert metrics["balanced"] is True, (test, name)
             assert metrics.get("stopped_at_s") is None, (test, name)
             if (test, name) == ("push", "recipe"):
-                # The kit's dead band: the recipe's gains (kp 45, kd 1.74 on this motor) keep a
-                # limit cycle of about 0.7 deg after the push and never stay within 0.5 deg
-                # (on the datasheet motor, kp 35, kd 1.86, they settled at 6.45 s).
+                # The kit's dead band: the recipe's gains (kp 40, kd 1.39 on this motor with
+                # the chip's 2.18 ms latency; kp 45, kd 1.74 at the 1.86 ms estimated before)
+                # keep a limit cycle of 0.3-0.7 deg after the push and stay within 0.5 deg only
+                # from 11.6 s of the 12 s run (on the datasheet motor at 1.86 ms, kp 35, kd 1.86,
+                # they settled at 6.45 s).
                 table = comparison.runs[test][name].table
                 assert np.max(np.abs(table["pitch_deg"][table["t"] > 10.0])) < 1.5
                 continue
@@ -259,9 +263,11 @@ def test_every_gain_set_balances_the_step_and_the_push(comparison, linear, loop)
     zn = classic_gains(linear, loop.config.gains)
     assert lifted_model(loop, zn.gains).spectral_radius < 1.0
     # The ZN gains are about the firmware's kp with half its kd, and the 3-D robot can hardly
-    # tell. (0.6 Ku is 58.8 on the kit motor, whose back-EMF damping raised Ku from 91 to 98;
-    # 54.8 on the datasheet motor.)
-    assert zn.kp_balance == pytest.approx(loop.config.gains.kp_balance, rel=0.10)
+    # tell. 0.6 Ku is 55.9 on the kit motor with the chip's 2.18 ms latency (Ku 93.2); at the
+    # 1.86 ms estimated before it was 58.8 (Ku 98, which is why this was 10 % for a while), and
+    # on the datasheet motor 52.2 (Ku 87.0; 54.8 at 1.86 ms): the kit motor's back-EMF damping
+    # raises Ku, the longer latency lowers it.
+    assert zn.kp_balance == pytest.approx(loop.config.gains.kp_balance, rel=0.05)
     assert zn.kd_balance == pytest.approx(0.5 * loop.config.gains.kd_balance, rel=0.1)
     push = comparison.metrics["push"]
     assert push["zn"]["peak_after_push_deg"] == pytest.approx(
