@@ -259,14 +259,15 @@ class ChipSession:
 
     # ---- start-up ----
     def hold(self, held_samples: np.ndarray, held_ticks: int,
-             fallback_latency_sec: float = 1.86e-3) -> ChipHold:
+             fallback_latency_sec: float = FirmwareTiming().latency_sec) -> ChipHold:
         """Boots the chip and holds it still until it is let go at t = 0.
 
         Args:
             held_samples: Raw readings of the robot at rest at its lean, (M, 6): ax, ay, az,
                 gx, gy, gz; M >= held_ticks + 8 (the extra ones are for the phase).
             held_ticks: How many to give before the release can come.
-            fallback_latency_sec: The latency if the hold saw no PWM write.
+            fallback_latency_sec: The latency if the hold saw no PWM write (default
+                `FirmwareTiming`'s, 2.18 ms).
 
         Raises:
             FirmwareProgramError: The program never reads the MPU6050 in its first seconds,
