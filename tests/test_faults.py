@@ -114,9 +114,12 @@ def test_a_long_read_failure_brings_the_robot_down_and_a_short_one_does_not():
     push = PushConfig(force_n=2.0, at_sec=3.0, duration_sec=0.1)
     short = run("imu: {faults: {read_failure: {from_tick: 400, ticks: 20, mode: stale}}}",
                 duration_sec=3.0)
-    # 200 ticks (1 s). On the datasheet motor 120 ticks brought it down within 0.6 s; with the
-    # kit's dead band the blind firmware's small PWMs leave the wheels at rest, the robot
-    # drifts more slowly, and it survives 120 ticks (peak 5.4 deg) but not 200.
+    # 200 ticks (1 s). How long the blind firmware lasts depends on the frozen sample it keeps
+    # integrating: with the chip's 2.18 ms latency the sample of tick 399 reads 0.49 deg/s and
+    # 53 ticks is the longest failure survived (`botlab faults`); at the 1.86 ms estimated
+    # before it read 0.0 deg/s, the small PWMs left the wheels in their dead band and the robot
+    # survived 148 ticks; on the datasheet motor at 1.86 ms, 69. 200 ticks bring it down in
+    # all three.
     long = run("imu: {faults: {read_failure: {from_tick: 400, ticks: 200, mode: stale}}}",
                duration_sec=3.5, push=push)
     print(f"\nstale 20 ticks: peak {short.summary['peak_pitch_deg']:.1f} deg; stale 200 ticks: "
