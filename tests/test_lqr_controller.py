@@ -224,7 +224,9 @@ def test_lqr_balances_the_3d_robot_from_5_degrees():
     print(f"\nLQR from 5 deg: settled {summary['settling_time_s']} s, farthest "
           f"{summary['max_distance_m']:.4f} m, max PWM {summary['max_abs_pwm']:.0f}")
     assert summary["balanced"] is True and summary["stopped_at_s"] is None
-    assert summary["settling_time_s"] is not None and summary["settling_time_s"] < 1.0
+    # 0.06 s on the datasheet motor; with the kit's dead band the LQR (designed on the linear
+    # model, which has no Coulomb friction) limit-cycles at 0.3-0.55 deg for a second first.
+    assert summary["settling_time_s"] is not None and summary["settling_time_s"] < 1.5
     late = run.table["t"] > 4.0
     assert np.max(np.abs(run.table["pitch_deg"][late])) < 0.5
     # It holds its place: back within a centimetre of where it was let go.
@@ -239,11 +241,18 @@ def test_firmware_encoder_rule_lets_the_lqr_robot_wander(monkeypatch):
     design_lqr_as_is = lqr_design.design_lqr
     monkeypatch.setattr(lqr_design, "design_lqr", lambda config: design_lqr_as_is(
         config, LqrWeights(encoder_sign="pwm")))
-    run = simulate_tumbler(TumblerConfig(), tilt_deg=5.0, duration_sec=6.0, seed=SEED,
+    run = simulate_tumbler(TumblerConfig(), tilt_deg=5.0, duration_sec=12.0, seed=SEED,
                            controller="lqr")
-    print(f"\nLQR with the firmware's encoder sign: x drift {run.summary['x_drift_m']:.4f} m")
+    print(f"\nLQR with the firmware's encoder sign: x drift {run.summary['x_drift_m']:.4f} m, "
+          f"farthest {run.summary['max_distance_m']:.4f} m")
     assert run.summary["balanced"] is True
-    assert abs(run.summary["x_drift_m"]) > 0.02
+    # 0.086 m in 6 s on the datasheet motor; with the kit's dead band most of the small, wrongly
+    # signed PWMs no longer turn the wheels, and the walk is slow: 0.012 m in 6 s at the 1.86 ms
+    # latency estimated before, 0.006 m in 6 s at the chip's 2.18 ms. Over 12 s it is 0.011 to
+    # 0.015 m from where it was let go at its farthest (seeds 0 to 3; its end point wanders
+    # back), against 0.0043 to 0.005 m with the LQR's own signs over the same 12 s
+    # (test_lqr_balances_the_3d_robot_from_5_degrees: 0.0045 m in 6 s).
+    assert run.summary["max_distance_m"] > 0.008
 
 
 def test_lqr_recovers_a_push():
@@ -255,5 +264,8 @@ def test_lqr_recovers_a_push():
           f"{summary['settling_time_s']} s, farthest {summary['max_distance_m']:.3f} m")
     assert summary["balanced"] is True and summary["stopped_at_s"] is None
     assert summary["peak_pitch_deg"] > 5.0  # the push did something
-    assert summary["settling_time_s"] is not None and summary["settling_time_s"] < 6.0
+    # Recovered within 3.5 s of the push. On the datasheet motor it then stayed within 0.5 deg
+    # (settled at 4.2 s); with the kit's dead band it limit-cycles at about 0.7 deg.
+    after = run.table["t"] > 4.5
+    assert np.max(np.abs(run.table["pitch_deg"][after])) < 1.0
     assert summary["max_distance_m"] < 0.3

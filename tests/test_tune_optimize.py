@@ -109,11 +109,13 @@ def test_a_floor_no_candidate_meets_reports_the_closest(tmp_path, capsys):
     closest = min(records, key=lambda r: r.shortfall)
     assert f"the closest was trial {closest.index}" in err
     assert f"kp_balance {closest.params['kp_balance']:.4g}" in err
-    # The stock gains (trial 0) have 13.0 / -9.8 dB: short of 40 dB both ways.
+    # The stock gains (trial 0) have 11.2 / -9.0 dB (lifted) on the kit motor with the chip's
+    # 2.18 ms latency (12.6 / -9.0 at the 1.86 ms estimated before; 13.0 / -9.8 on the
+    # datasheet motor at 1.86 ms, before issue 18's defaults): short of 40 dB both ways.
     stock = records[0]
     assert stock.origin == "warm start: stock"
-    assert stock.margins["gain_margin_db"] == pytest.approx(13.02, abs=0.05)
-    assert stock.shortfall == pytest.approx((40 - 13.02) + (40 - 9.84), abs=0.1)
+    assert stock.margins["gain_margin_db"] == pytest.approx(11.21, abs=0.05)
+    assert stock.shortfall == pytest.approx((40 - 11.21) + (40 - 9.04), abs=0.1)
     # Nothing was simulated: a rejected candidate has no cost breakdown.
     assert all(not r.breakdown for r in records)
 
@@ -327,7 +329,8 @@ def test_the_default_studys_winner_catches_a_larger_push_than_the_stock_gains(cl
     stock = largest_push(TumblerConfig(), client, seed=0, height_m=0.04)
     winner = largest_push(dataclasses.replace(TumblerConfig(), gains=dataclasses.replace(
         TumblerConfig().gains, **DEFAULT_STUDY_WINNER)), client, seed=0, height_m=0.04)
-    # The stock gains catch 3.625 N for 0.1 s at the CoM, forward and back, and fall at 3.75 N
-    # (the envelope's bisection, 0.02 N s); the winner catches 3.75 N both ways.
-    assert stock == (3.625, 3.625)
+    # The stock gains catch 3.25 N for 0.1 s at the CoM, forward and back (the envelope's
+    # bisection, 0.02 N s) on the kit motor; 3.625 N on the datasheet motor, on which the
+    # default study found the winner (it caught 3.75 N there).
+    assert stock == (3.25, 3.25)
     assert winner[0] > stock[0] and winner[1] > stock[1]
