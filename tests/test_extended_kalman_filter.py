@@ -168,15 +168,16 @@ def test_a_push_does_not_read_as_a_tilt_to_the_ekf(push_run):
     assert np.abs(errors["firmware"][push]).max() > 2.0
     assert np.abs(errors["ekf"][push]).max() < 0.5
     assert np.sqrt(np.mean(errors["ekf"][rest] ** 2)) < 0.1
-    # The disturbance test tripped during the push and not before it.
+    # The disturbance test tripped through the push, and at rest no more often than its
+    # 99.9 % bound allows (once in these 100 ticks, a NIS of 16.4 against 16.3).
     disturbed = push_run["ekf_disturbed"][1:]
-    assert disturbed[push].sum() > 0 and disturbed[rest].sum() == 0
+    assert disturbed[push].sum() > 20 and disturbed[rest].sum() <= 1
 
 
 def test_the_seeds_continuous_form_reads_the_push_through_f(push_run):
     # Its accelerometer h takes the acceleration from f, which has no push: as good at rest,
     # several times worse through the push than the continuous-discrete form.
-    continuous = dataclasses.replace(CONFIG.ekf, form="continuous")
+    continuous = dataclasses.replace(CONFIG.ekf, form="continuous", encoder_model="white")
     states = replay_ekf(push_run, CONFIG, continuous)
     error = np.degrees(states[1:, 2]) - push_run["pitch_deg"][:-1]
     t = push_run["t"][:-1]
@@ -190,7 +191,8 @@ def test_the_continuous_forms_substeps_converge(push_run):
     table = {name: value[:61] for name, value in push_run.items()}
     pitch = {}
     for substeps in (1, 2, 8):
-        ekf = dataclasses.replace(CONFIG.ekf, form="continuous", continuous_substeps=substeps)
+        ekf = dataclasses.replace(CONFIG.ekf, form="continuous", encoder_model="white",
+                                  continuous_substeps=substeps)
         pitch[substeps] = replay_ekf(table, CONFIG, ekf)[:, 2]
     assert np.abs(pitch[2] - pitch[8]).max() < np.abs(pitch[1] - pitch[8]).max()
 
@@ -215,11 +217,17 @@ def test_the_lqr_takes_the_ekfs_state():
 
 
 def test_the_steady_state_gain_is_the_filters_fixed_point(model):
-    _, ekf, noise = ekf_for(CONFIG)
+    # The steady state reads the encoders as the white model does (the crossings' update is a
+    # quantizer's, linearized as white quantization noise), so it is that filter's fixed point.
+    _, ekf, noise = ekf_for(CONFIG, dataclasses.replace(CONFIG.ekf, encoder_model="white"))
     steady = steady_state_gain(model, ekf, noise, CONFIG.timing)
-    at_rest = np.array(model.measurement_sampled([0.0] * 7))
-    state = pack_state(np.zeros(7), steady.posterior, started=1.0)
+    at_rest = np.array(model.measurement_sampled([0.0] * 8))
+    state = pack_state(np.zeros(8), steady.posterior, started=1.0)
     after = covariance_of(ekf_step(model, ekf, noise, CONFIG.timing, state, at_rest, (0, 0)))
+    # The half difference is left out of the steady state (no measurement sees it at rest):
+    # only its own variance grows, by its density over the tick.
+    assert after[7, 7] == pytest.approx(ekf.q_wheel_half_difference_rad2_per_s * 0.005)
+    after[7, 7] = 0.0
     assert np.abs(after - steady.posterior).max() <= 1e-4 * np.abs(steady.posterior).max()
 
 

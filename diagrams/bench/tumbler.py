@@ -155,8 +155,8 @@ def bench_ekf(runs: int = 3, duration_sec: float = 5.0) -> dict:
     import dataclasses
 
     config = TumblerConfig()
-    continuous = dataclasses.replace(config, ekf=dataclasses.replace(config.ekf,
-                                                                     form="continuous"))
+    continuous = dataclasses.replace(config, ekf=dataclasses.replace(
+        config.ekf, form="continuous", encoder_model="white"))
     ekf = median_rtf(ekf_closed_loop_rtf, config, duration_sec, runs)
     seeds = median_rtf(ekf_closed_loop_rtf, continuous, duration_sec, runs)
     firmware = median_rtf(closed_loop_rtf, config, duration_sec, runs)

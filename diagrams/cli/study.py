@@ -4,10 +4,12 @@
                             [--scheduler ADDRESS] [--json]
     botlab study ekf-consistency [--truth model|simulation|both] [--runs N] [--duration S]
                                  [--skip S] [--workers K] [--scheduler ADDRESS] [--json]
+    botlab study ekf-noise [--runs N] [--duration S] [--workers K] [--scheduler ADDRESS] [--json]
 
 ``estimators`` compares the firmware's Kalman filter with the seed's EKF
 (`botlab.diagrams.tumbler.studies.estimators`); ``ekf-consistency`` runs the EKF's NEES, NIS and
-whiteness checks (`botlab.diagrams.tumbler.studies.ekf_consistency`).
+whiteness checks (`botlab.diagrams.tumbler.studies.ekf_consistency`); ``ekf-noise`` measures
+the process noise the EKF's Q is made of (`botlab.diagrams.tumbler.studies.ekf_noise`).
 """
 
 import json
@@ -15,7 +17,7 @@ from pathlib import Path
 
 from botlab.diagrams.output_folder import DEFAULT_OUT
 
-STUDIES = ("estimators", "ekf-consistency")
+STUDIES = ("estimators", "ekf-consistency", "ekf-noise")
 
 
 def add_commands(subparsers) -> None:
@@ -54,6 +56,18 @@ def add_commands(subparsers) -> None:
                              help="seconds left out at each run's start (default 0.1)")
     _cluster_options(consistency)
     consistency.set_defaults(func=run_consistency_command)
+
+    noise = studies.add_parser(
+        "ekf-noise", help="the process noise of the EKF's Q, measured on the 3-D robot",
+        description="f's one-tick prediction error from the true state against the 3-D "
+                    "simulation, the wheels' half difference beyond the gyro, and the "
+                    "encoders' sign errors, over seeded runs.")
+    noise.add_argument("--runs", type=int, default=16, metavar="N",
+                       help="seeded runs (default 16)")
+    noise.add_argument("--duration", type=float, default=3.0, metavar="S",
+                       help="seconds per run (default 3)")
+    _cluster_options(noise)
+    noise.set_defaults(func=run_noise_command)
 
 
 def _cluster_options(parser) -> None:
@@ -110,4 +124,21 @@ def run_consistency_command(args) -> int:
         print(json.dumps([report_json(r) for r in reports], indent=2))
     else:
         print("\n\n".join(format_consistency(r) + f"\n  ({r.wall_s:.0f} s)" for r in reports))
+    return 0
+
+
+def run_noise_command(args) -> int:
+    """``botlab study ekf-noise``."""
+    from botlab.diagrams.tumbler.studies.ekf_noise import format_noise, measure_noise, noise_json
+
+    if args.runs < 1:
+        raise ValueError(f"--runs must be at least 1, got {args.runs}")
+    if not args.duration > 0.2:
+        raise ValueError(f"--duration must be more than 0.2 s, got {args.duration}")
+    report = measure_noise(runs=args.runs, duration_sec=args.duration, workers=args.workers,
+                           scheduler=args.scheduler, progress=not args.json)
+    if args.json:
+        print(json.dumps(noise_json(report), indent=2))
+    else:
+        print(format_noise(report) + f"\n  ({report.wall_s:.0f} s)")
     return 0

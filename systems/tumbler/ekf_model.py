@@ -30,13 +30,16 @@ numbers and the same Drake plant as the linear analysis (`botlab analyze`):
 
 The estimated state (`ESTIMATED_STATES`): the seed's sagittal state (x, x_dot, pitch,
 pitch_rate; x is the distance the wheels have rolled, ``r * (mean wheel turn + pitch)``, from the
-encoders' origin), the pitch gyro's bias (rad/s added to the chip's x reading), and the chip's
-velocity (forward, up) at the last sample. The yaw rate is not a state: yaw and pitch are
-decoupled to first order (`botlab.systems.tumbler.sagittal_plant`), no pitch measurement depends
-on it (the chip's y and z axes see no centripetal acceleration in a level turn; the pitch gyro
-sees none of the yaw rate), and the firmware's yaw loop reads gz directly. The yaw rate is used
-only to tell the two wheels' turns apart when the unsigned encoder pulses are signed
-(`botlab.systems.tumbler.extended_kalman_filter`), and there the gyro's gz gives it.
+encoders' origin, the edge below where each wheel started), the pitch gyro's bias (rad/s added to
+the chip's x reading), the chip's velocity (forward, up) at the last sample, and the wheels'
+half difference, ``(right turn - left turn) / 2`` from their encoders' origins, so that each
+wheel's angle is known to its own encoder (`wheel_angles`). The yaw rate is not a state: yaw
+and pitch are decoupled to first order (`botlab.systems.tumbler.sagittal_plant`), no pitch
+measurement depends on it (the chip's y and z axes see no centripetal acceleration in a level
+turn; the pitch gyro sees none of the yaw rate), and the firmware's yaw loop reads gz directly.
+The gyro's gz turns the half difference (`half_difference_per_yaw`) and tells the two wheels'
+turns apart when the unsigned encoder pulses are signed
+(`botlab.systems.tumbler.extended_kalman_filter`).
 
 Left out of h, all small: the gyro's 0.1 deg/s per g (it acts on the chip's x axis, the
 axle, which sees no specific force in the plane); the chip's own offsets and scale errors (the
@@ -68,11 +71,16 @@ from botlab.systems.tumbler.sagittal_plant import SagittalParameters, sagittal_m
 
 # The filter's estimate. The first four are the seed's state order (section 3).
 ESTIMATED_STATES = ("x_m", "x_dot_m_s", "pitch_rad", "pitch_rate_rad_s", "gyro_bias_rad_s",
-                    "chip_velocity_forward_prev_m_s", "chip_velocity_up_prev_m_s")
+                    "chip_velocity_forward_prev_m_s", "chip_velocity_up_prev_m_s",
+                    "wheel_half_difference_rad")
 EkfEstimate = namedview("EkfEstimate", ESTIMATED_STATES)
-# The states with physical dynamics and process noise; the clone follows from them.
+# The states with physical dynamics and process noise that the consistency checks judge; the
+# clone follows from them.
 PHYSICAL_STATES = ESTIMATED_STATES[:5]
 SAGITTAL = 4
+# Where the clone of the chip's velocity sits in the estimate, and the wheels' half difference.
+CLONE = slice(5, 7)
+HALF_DIFFERENCE = 7
 # What the filter measures each tick.
 MEASUREMENTS = ("ay_lsb", "az_lsb", "gx_lsb", "wheel_angle_rad")
 ACCELEROMETER_MODELS = ("sampled", "instantaneous")
@@ -255,7 +263,7 @@ class EkfModel:
 
     def measurement_sampled(self, estimate) -> list:
         """h of the continuous-discrete filter: the tick's mean acceleration from the clone."""
-        x, x_dot, pitch, pitch_rate, bias, v_forward_prev, v_up_prev = estimate
+        x, x_dot, pitch, pitch_rate, bias, v_forward_prev, v_up_prev = estimate[:7]
         v_forward, v_up = self.chip_velocity(x_dot, pitch, pitch_rate)
         tick = self.tick_sec
         return self.readings(x, pitch, pitch_rate, bias, (v_forward - v_forward_prev) / tick,
@@ -267,6 +275,19 @@ class EkfModel:
         _, x_ddot, _, pitch_ddot = self.derivative((x, x_dot, pitch, pitch_rate), pwm)
         a_forward, a_up = self.chip_acceleration(pitch, pitch_rate, x_ddot, pitch_ddot)
         return self.readings(x, pitch, pitch_rate, bias, a_forward, a_up)
+
+    def wheel_angles(self, estimate) -> tuple:
+        """Each wheel's turn relative to the body from its encoder's origin (left, right), rad:
+        the mean ``x / r - pitch`` less and plus the half difference."""
+        mean = estimate[0] / self.params.wheel_radius_m - estimate[2]
+        half = estimate[HALF_DIFFERENCE]
+        return mean - half, mean + half
+
+    @property
+    def half_difference_per_yaw(self) -> float:
+        """How fast the wheels' half difference turns per rad/s of yaw: ``track / (2 r)``
+        (rolling without slip, each wheel's rate relative to the body)."""
+        return 0.5 * self.params.track_m / self.params.wheel_radius_m
 
     def measurement(self, estimate, pwm, accelerometer: str) -> list:
         """h for one of `ACCELEROMETER_MODELS`."""

@@ -4,10 +4,10 @@ An option beside the firmware's two-state filter (`botlab.systems.tumbler.firmwa
 never a change to it. It runs in float64 on the host; it is not firmware.
 
 The model (`botlab.systems.tumbler.ekf_model`): ``x' = f(x, u) + d``, ``y = h(x) + n``, with x the
-sagittal state (x, x_dot, pitch, pitch_rate), the pitch gyro's bias and the chip's velocity at the
-last sample; u the PWM the firmware wrote to each motor; y the MPU6050's raw ay, az and gx and the
-wheels' mean turn from the signed encoder counts. A(t) = df/dx and C(t) = dh/dx come from Drake's
-AutoDiffXd of those same functions.
+sagittal state (x, x_dot, pitch, pitch_rate), the pitch gyro's bias, the chip's velocity at the
+last sample and the wheels' half difference (right less left, over two); u the PWM the firmware
+wrote to each motor; y the MPU6050's raw ay, az and gx and the encoders. A(t) = df/dx and
+C(t) = dh/dx come from Drake's AutoDiffXd of those same functions.
 
 Two forms, chosen by ``EkfConfig.form``:
 
@@ -47,13 +47,27 @@ tick k-1. Its outputs are direct feedthrough (the updated estimate at ``t_k``, c
 state and the inputs), so a controller updating at the same instant reads this tick's estimate,
 as the cascade reads the firmware filter's.
 
-The encoders count channel A only, so the pulses have no sign. Each wheel's pulses take the sign
-of the turn predicted for it over the tick: the last estimate's mean wheel rate, plus or minus
-the part of the yaw rate (the gyro's gz) that wheel sees.
+The encoders count channel A only, so the pulses have no sign, and a count is a whole number of
+edges: each wheel's angle from its encoder's origin (the edge below where it started) is in
+``[n q, (n + 1) q)``. Two ways to read them, ``EkfConfig.encoder_model``:
+
+- **"crossings"** (the default): a pulse is an edge the wheel crossed during the tick, a
+  measurement of the wheel's angle to within its turn in the tick; a tick without one is not a
+  measurement (`encoder_update`). The pulses take the sign that puts the wheel in the likelier
+  interval under the filter's own density. Each wheel needs its own angle, so the state carries
+  the wheels' half difference, turned by the yaw rate the gyro's gz reads.
+- **"white"** (the first version): each wheel's pulses take the sign of the turn predicted for
+  it over the tick (the last estimate's mean wheel rate, plus or minus the part of the yaw rate
+  that wheel sees), and the mean count's interval middle is the mean wheel angle plus white
+  noise of the quantization's variance, at every tick. A wheel that stands still holds its
+  count, so that noise is anything but white: against the 3-D robot that filter is sure of x to
+  a fraction of its error.
 
 Q and R (`measurement_noise`, `process_noise`, derivations in `EkfConfig`'s comments and the
 README): R from the MPU6050 model's noise densities over its DLPF bandwidth, the int16 rounding
-and the encoders' quantization; Q from what f leaves out, measured against the 3-D simulation.
+and the encoders' quantization (or, for a crossing, the crossing's time in the tick); Q from what
+f leaves out, measured against the 3-D simulation (`botlab study ekf-noise`), and the gz noise
+the half difference integrates.
 That Q makes the filter consistent at rest and blind to a push, a force f does not have; so an
 update whose NIS says the model has missed a force (above the 99.9 % chi-square bound) uses the
 prior propagated with the velocities' densities scaled up (``EkfConfig.disturbance_*``), and
@@ -61,7 +75,8 @@ the state logs that it did (``disturbed``).
 
 The filter's whole state is one vector, `FILTER_FIELDS` (a `namedview`, `EkfFilterState`): the
 estimate, the covariance's upper triangle, the last innovation with its predicted variance and
-NIS, the PWM read at the last update and the signed encoder counts.
+NIS, the PWM read at the last update, the signed encoder counts, the last crossings'
+innovations, the last gz and the z gyro's bias from the alignment.
 """
 
 import math
@@ -76,7 +91,9 @@ from pydrake.systems.framework import Context, DiscreteValues, LeafSystem, Value
 from botlab.systems.config import ConfigError, field_path, require_positive
 from botlab.systems.state_vectors import declare_state
 from botlab.systems.tumbler.ekf_model import (
+    CLONE,
     ESTIMATED_STATES,
+    HALF_DIFFERENCE,
     MEASUREMENTS,
     PHYSICAL_STATES,
     SAGITTAL,
@@ -88,18 +105,29 @@ from botlab.systems.tumbler.firmware.timing import FirmwareTiming
 from botlab.systems.tumbler.mpu6050 import Mpu6050Config
 
 EKF_FORMS = ("continuous_discrete", "continuous")
+# How the filter reads the encoders: "crossings" (each pulse is an edge its wheel crossed in the
+# tick; `encoder_update`) or "white" (the mean count as the mean wheel angle plus white
+# quantization noise, the first version's).
+ENCODER_MODELS = ("crossings", "white")
 N_STATES = len(ESTIMATED_STATES)
 N_MEASUREMENTS = len(MEASUREMENTS)
+# The measurements every form updates with as Gaussian samples: ay, az, gx.
+N_GAUSSIAN_IMU = 3
 # The covariance is stored as its upper triangle, p{i}{j} with i <= j, row by row.
 COVARIANCE_FIELDS = tuple(f"p{i}{j}" for i in range(N_STATES) for j in range(i, N_STATES))
 INNOVATION_FIELDS = tuple(f"innovation_{name}" for name in MEASUREMENTS)
 # The innovation's predicted variance, the diagonal of S = C P C^T + R.
 INNOVATION_VARIANCE_FIELDS = tuple(f"innovation_variance_{name}" for name in MEASUREMENTS)
 # The whole discrete state of the system.
+# With the crossings encoder model, each wheel's innovation at a one-pulse crossing and its
+# predicted variance (NaN at a tick without one; see `encoder_update`).
+CROSSING_FIELDS = ("crossing_innovation_left", "crossing_variance_left",
+                   "crossing_innovation_right", "crossing_variance_right")
 FILTER_FIELDS = (ESTIMATED_STATES + COVARIANCE_FIELDS + INNOVATION_FIELDS
                  + INNOVATION_VARIANCE_FIELDS
                  + ("nis", "disturbed", "pwm_left_last", "pwm_right_last", "counts_left",
-                    "counts_right", "started"))
+                    "counts_right", "started")
+                 + CROSSING_FIELDS + ("gz_last_lsb", "gyro_z_bias_lsb"))
 EkfFilterState = namedview("EkfFilterState", FILTER_FIELDS)
 _UPPER = np.triu_indices(N_STATES)
 
@@ -121,11 +149,27 @@ class EkfConfig:
     prediction_steps: int = 1
     # The continuous form: split substeps per PWM interval (see the module docstring).
     continuous_substeps: int = 2
-    # x: the counts' sign errors. Channel A has no direction; `signed_counts` guesses it from
-    # the prediction, and at a wheel's reversal the guess is wrong about 0.54 times per wheel
-    # and second at rest (measured over 16 seeded 3 s runs), each a 2-count error on one wheel,
-    # so 1 count (r q = 0.27 mm) on the mean: q = 2 * 0.54/s * (0.27e-3 m)^2 = 8e-8 m^2/s.
-    q_x_m2_per_s: float = 8e-8
+    # How the encoders are read (`ENCODER_MODELS`, the module docstring). "crossings": a pulse
+    # is an edge its wheel crossed during the tick, which pins the wheel's angle to within the
+    # wheel's turn in a tick; an unsigned pulse takes the sign that puts the wheel in the
+    # likelier interval (`encoder_update`). "white" (the first version): the mean count, signed
+    # by the predicted turn, is the mean wheel angle plus white noise of the quantization's
+    # variance, at every tick; a wheel at rest holds its count, so that noise is not white, and
+    # it made the filter sure of x to a tenth of the error it had (e^2 / P 5 to 8, README).
+    # The continuous form reads them "white" (a continuous-time h has no crossings).
+    encoder_model: str = "crossings"
+    # x: what f leaves out of x' = x_dot (the tyres' slip and compliance), from f's one-tick
+    # prediction error against the 3-D simulation like x_dot's below.
+    # (The first version's 8e-8 was the white model's allowance for the counts' sign errors:
+    # guessed from the predicted turn, wrong 0.54 times per wheel and second when it was
+    # measured, now about 0.01; see the README.)
+    q_x_m2_per_s: float = 7.2e-12
+    # The wheels' half difference, (right - left) / 2: it turns with the yaw rate the gyro's gz
+    # reads, track / (2 r) per rad/s, integrated by the trapezoid rule over each tick. Its
+    # density is gz's white noise carried through that, (track / 2 r)^2 sigma_gz^2 T
+    # (0.08 deg/s per sample: 5.5e-8 rad^2/s), plus what the gyro does not see (the tyres'
+    # slip in a turn), from the one-tick error against the 3-D simulation.
+    q_wheel_half_difference_rad2_per_s: float = 5.5e-8
     # x_dot, pitch and pitch_rate: what f leaves out (the tyres' compliance, the chassis's roll
     # and yaw, the held battery sag, the PWM's timing inside a tick). From f's one-tick
     # prediction error against the 3-D simulation, started from the true state over 16 seeded
@@ -142,12 +186,13 @@ class EkfConfig:
     # minute (1.3e-7) made the bias's NEES 0.07, a filter that distrusts its own bias.
     q_gyro_bias_rad2_per_s3: float = 2e-9
     # A push is a force f does not have, far beyond the densities above (which make a filter
-    # consistent at rest but 18 deg wrong through a 2 N push). When a sample's NIS exceeds this
-    # threshold (chi-square, 4 degrees of freedom, 99.9 %), the update takes the prior
-    # propagated with x_dot's and pitch_rate's densities times disturbance_q_scale instead.
-    # The scale is tuned: the smallest that keeps a 2 N push's pitch error near its floor
-    # (README). The continuous form has no sample to test and always uses the scaled Q.
-    disturbance_nis_threshold: float = 18.47
+    # consistent at rest but 18 deg wrong through a 2 N push). When a sample's NIS exceeds the
+    # chi-square bound of this probability (for the Gaussian measurements: 4 with white
+    # encoders, 18.47; 3 with crossing encoders, 16.27), the update takes the prior propagated
+    # with x_dot's and pitch_rate's densities times disturbance_q_scale instead. The scale is
+    # tuned: the smallest that keeps a 2 N push's pitch error near its floor (README). The
+    # continuous form has no sample to test and always uses the scaled Q.
+    disturbance_nis_probability: float = 0.999
     disturbance_q_scale: float = 1000.0
     # Tuning factors on the derived measurement variances (ay and az, gx, encoders).
     accel_r_scale: float = 1.0
@@ -159,12 +204,15 @@ class EkfConfig:
     measurement_noise_matrix: list[list[float]] = field(default_factory=list)
     # Standard deviations added (in quadrature) to the start's: x m, x_dot m/s, pitch rad,
     # pitch_rate rad/s, gyro bias rad/s. The robot is held still before it is let go, so its
-    # velocities are known to be near zero. The filter has no accelerometer-offset state, so the
+    # velocities are known to be near zero. x is known from the start's own geometry (the lean
+    # and each wheel somewhere in its first encoder interval), so its floor is a micrometre
+    # (the first version's millimetre was 3.7 edges, until a crossing undid it). The filter has
+    # no accelerometer-offset state, so the
     # pitch floor is small: a wider one would let the first free samples move an estimate the
     # 2 s alignment already knows to 0.02 deg (0.005 deg is added to it). The bias floor
     # (0.002 deg/s) is a few seconds of drift; the alignment's own 0.004 deg/s is added to it.
     initial_std: list[float] = field(
-        default_factory=lambda: [1e-3, 5e-3, math.radians(0.005), math.radians(0.5),
+        default_factory=lambda: [1e-6, 5e-3, math.radians(0.005), math.radians(0.5),
                                  math.radians(0.002)])
 
     def check(self, path: str) -> None:
@@ -176,20 +224,31 @@ class EkfConfig:
         if self.form not in EKF_FORMS:
             raise ConfigError(f"{field_path(path, 'form')} must be one of "
                               f"{', '.join(EKF_FORMS)}, got {self.form!r}")
+        if self.encoder_model not in ENCODER_MODELS:
+            raise ConfigError(f"{field_path(path, 'encoder_model')} must be one of "
+                              f"{', '.join(ENCODER_MODELS)}, got {self.encoder_model!r}")
+        if self.form == "continuous" and self.encoder_model != "white":
+            raise ConfigError(f"{field_path(path, 'form')} continuous reads the encoders as "
+                              f"white noise (a continuous-time h has no crossings): set "
+                              f"{field_path(path, 'encoder_model')} to white")
         for name in ("prediction_steps", "continuous_substeps"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise ConfigError(f"{field_path(path, name)} must be a whole number >= 1, "
                                   f"got {value!r}")
         for name in ("q_x_m2_per_s", "q_x_dot_m2_per_s3", "q_pitch_rate_rad2_per_s3",
-                     "q_pitch_rad2_per_s", "q_gyro_bias_rad2_per_s3"):
+                     "q_pitch_rad2_per_s", "q_gyro_bias_rad2_per_s3",
+                     "q_wheel_half_difference_rad2_per_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ConfigError(f"{field_path(path, name)}: Q must be positive definite, so "
                                   f"every density must be positive, got {value!r}")
-        for name in ("accel_r_scale", "gyro_r_scale", "encoder_r_scale",
-                     "disturbance_nis_threshold"):
+        for name in ("accel_r_scale", "gyro_r_scale", "encoder_r_scale"):
             require_positive(path, name, getattr(self, name))
+        p = self.disturbance_nis_probability
+        if not (isinstance(p, (int, float)) and 0.0 < p < 1.0):
+            raise ConfigError(f"{field_path(path, 'disturbance_nis_probability')} must be a "
+                              f"probability between 0 and 1, got {p!r}")
         if not (isinstance(self.disturbance_q_scale, (int, float))
                 and math.isfinite(self.disturbance_q_scale) and self.disturbance_q_scale >= 1):
             raise ConfigError(f"{field_path(path, 'disturbance_q_scale')} must be a number >= 1, "
@@ -228,12 +287,15 @@ def check_positive_definite(matrix, size: int, name: str, error=ValueError) -> n
 
 @dataclass
 class EkfNoise:
-    """The filter's noise model, as matrices: Q (continuous density on the 7 states, zero on
-    the clone), Q when a disturbance is detected, and R (variance of one sample, 4 x 4)."""
+    """The filter's noise model, as matrices: Q (continuous density on the 8 states, zero on
+    the clone), Q when a disturbance is detected, R (variance of one sample, 4 x 4; with the
+    crossings encoder model its last row is the white model's, used only by the steady state) and
+    the NIS above which a sample says the model has missed a force."""
 
     Q: np.ndarray
     R: np.ndarray
     Q_disturbance: np.ndarray
+    nis_threshold: float = math.inf
 
 
 def measurement_noise(imu: Mpu6050Config, encoder: EncoderConfig, config: EkfConfig
@@ -260,7 +322,7 @@ def measurement_noise(imu: Mpu6050Config, encoder: EncoderConfig, config: EkfCon
 
 
 def process_noise(config: EkfConfig) -> np.ndarray:
-    """Q, the spectral density of d (7 x 7; the clone's rows and columns zero)."""
+    """Q, the spectral density of d (8 x 8; the clone's rows and columns zero)."""
     Q = np.zeros((N_STATES, N_STATES))
     n = len(PHYSICAL_STATES)
     if config.process_noise_matrix:
@@ -270,17 +332,30 @@ def process_noise(config: EkfConfig) -> np.ndarray:
         Q[:n, :n] = np.diag([config.q_x_m2_per_s, config.q_x_dot_m2_per_s3,
                              config.q_pitch_rad2_per_s, config.q_pitch_rate_rad2_per_s3,
                              config.q_gyro_bias_rad2_per_s3])
+    Q[HALF_DIFFERENCE, HALF_DIFFERENCE] = config.q_wheel_half_difference_rad2_per_s
     return Q
+
+
+def gaussian_measurements(config: EkfConfig) -> int:
+    """How many of `MEASUREMENTS` an update takes as Gaussian samples (the NIS's degrees of
+    freedom): all four with white encoders, the IMU's three with crossing encoders."""
+    return N_GAUSSIAN_IMU if reads_crossings(config) else N_MEASUREMENTS
 
 
 def ekf_noise(imu: Mpu6050Config, encoder: EncoderConfig, config: EkfConfig) -> EkfNoise:
     """Q and R for a chip, its encoders and the filter's settings."""
+    # scipy.special costs a quarter of a second to import: only a filter being built pays it.
+    from scipy.special import chdtri
+
     Q = process_noise(config)
     Q_disturbance = Q.copy()
     for name in ("x_dot_m_s", "pitch_rate_rad_s"):
         i = ESTIMATED_STATES.index(name)
         Q_disturbance[i, i] *= config.disturbance_q_scale
-    return EkfNoise(Q=Q, R=measurement_noise(imu, encoder, config), Q_disturbance=Q_disturbance)
+    threshold = float(chdtri(gaussian_measurements(config),
+                             1.0 - config.disturbance_nis_probability))
+    return EkfNoise(Q=Q, R=measurement_noise(imu, encoder, config), Q_disturbance=Q_disturbance,
+                    nis_threshold=threshold)
 
 
 # --------------------------------------------------------------------------------------------
@@ -288,7 +363,7 @@ def ekf_noise(imu: Mpu6050Config, encoder: EncoderConfig, config: EkfConfig) -> 
 
 
 def covariance_of(state: np.ndarray) -> np.ndarray:
-    """The full 7 x 7 covariance from a filter state vector."""
+    """The full 8 x 8 covariance from a filter state vector."""
     P = np.zeros((N_STATES, N_STATES))
     view = EkfFilterState(np.asarray(state, dtype=float))
     P[_UPPER] = [getattr(view, name) for name in COVARIANCE_FIELDS]
@@ -297,7 +372,8 @@ def covariance_of(state: np.ndarray) -> np.ndarray:
 
 def pack_state(estimate, P, innovation=None, innovation_variance=None, nis: float = 0.0,
                pwm_last=(0.0, 0.0), counts=(0.0, 0.0), started: float = 0.0,
-               disturbed: float = 0.0) -> np.ndarray:
+               disturbed: float = 0.0, crossings=(math.nan,) * 4, gz_last_lsb: float = 0.0,
+               gyro_z_bias_lsb: float = 0.0) -> np.ndarray:
     """A filter state vector (`FILTER_FIELDS`) from its parts."""
     P = 0.5 * (np.asarray(P) + np.asarray(P).T)
     innovation = np.zeros(N_MEASUREMENTS) if innovation is None else innovation
@@ -306,16 +382,34 @@ def pack_state(estimate, P, innovation=None, innovation_variance=None, nis: floa
     return np.concatenate((np.asarray(estimate, float), P[_UPPER], np.asarray(innovation, float),
                            np.asarray(variance, float),
                            [nis, disturbed, pwm_last[0], pwm_last[1], counts[0], counts[1],
-                            started]))
+                            started], np.asarray(crossings, float),
+                           [gz_last_lsb, gyro_z_bias_lsb]))
 
 
 def initial_ekf_state(model: EkfModel, config: EkfConfig) -> np.ndarray:
     """Before anything is known: upright and still, the gyro's bias within the datasheet's
-    +/-20 deg/s initial tolerance, the lean within 10 deg."""
+    +/-20 deg/s initial tolerance, the lean within 10 deg, each wheel anywhere in its first
+    encoder interval."""
     std = np.array(config.initial_std, float)
     std = np.hypot(std, [model.params.wheel_radius_m * math.radians(10.0), 0.0,
                          math.radians(10.0), 0.0, math.radians(20.0)])
-    return _start(model, [0.0, 0.0, 0.0, 0.0, 0.0], np.diag(std**2))
+    r = model.params.wheel_radius_m
+    mean, variance = _start_wheels(model, config)
+    P = np.diag(std**2)
+    P[0, 0] += r * r * variance
+    return _start(model, [r * mean, 0.0, 0.0, 0.0, 0.0], P, variance)
+
+
+def _start_wheels(model: EkfModel, config: EkfConfig) -> tuple[float, float]:
+    """Where the wheels' mean angle starts (from each wheel's encoder origin, the edge below
+    it), and the variance of that mean and of the half difference.
+
+    Each wheel starts anywhere within its first interval (uniform over one edge q, variance
+    ``q^2 / 12``), so the mean is ``q / 2`` with ``q^2 / 24``, and so is the half difference's
+    variance (about 0).
+    """
+    edge = 1.0 / model.counts_per_rad
+    return 0.5 * edge, edge**2 / 24.0
 
 
 def aligned_ekf_state(model: EkfModel, config: EkfConfig, noise: EkfNoise,
@@ -324,10 +418,11 @@ def aligned_ekf_state(model: EkfModel, config: EkfConfig, noise: EkfNoise,
 
     The lean is the mean accelerometer reading's (the specific force of a chip at rest is
     gravity alone), the gyro's bias the mean gyro reading (the true rate is 0); their variances
-    are one sample's over the number of samples, plus ``config.initial_std``. The encoders have
-    counted nothing, so x (the wheels' roll plus ``r * pitch``) is ``r * pitch``, within where
-    between two edges each wheel starts (uniform over an edge: ``q^2 / 12`` each, ``q^2 / 24``
-    for the mean of the two).
+    are one sample's over the number of samples, plus ``config.initial_std``. The z gyro's
+    mean reading is its bias too (the robot does not turn while held), which the wheels' half
+    difference subtracts from gz. The encoders have counted nothing, so x (the wheels' roll
+    from their encoders' origin plus ``r * pitch``) is ``r * (pitch + mean wheel angle)``, the
+    wheels anywhere in their first interval (`_start_wheels`).
 
     Args:
         samples: Raw MPU6050 samples at rest, one row per tick (ax, ay, az, gx, gy, gz).
@@ -344,21 +439,24 @@ def aligned_ekf_state(model: EkfModel, config: EkfConfig, noise: EkfNoise,
     bias_variance = noise.R[2, 2] / model.gyro_lsb_per_rad_s**2 / n
     r = model.params.wheel_radius_m
     floor = np.array(config.initial_std, float) ** 2
-    edge = 1.0 / model.counts_per_rad
-    P = np.diag(floor + [r * r * (pitch_variance + edge**2 / 24.0), 0.0, pitch_variance, 0.0,
+    wheel_mean, wheel_variance = _start_wheels(model, config)
+    P = np.diag(floor + [r * r * (pitch_variance + wheel_variance), 0.0, pitch_variance, 0.0,
                          bias_variance])
     P[0, 2] = P[2, 0] = r * pitch_variance
-    return _start(model, [r * pitch, 0.0, pitch, 0.0, bias], P)
+    return _start(model, [r * (pitch + wheel_mean), 0.0, pitch, 0.0, bias], P, wheel_variance,
+                  gyro_z_bias_lsb=float(mean[5]))
 
 
-def _start(model: EkfModel, physical, P_physical) -> np.ndarray:
+def _start(model: EkfModel, physical, P_physical, half_difference_variance: float,
+           gyro_z_bias_lsb: float = 0.0) -> np.ndarray:
     """A state vector with the clone set from the physical states (and its covariance)."""
-    estimate = list(physical) + [0.0, 0.0]
+    estimate = list(physical) + [0.0, 0.0, 0.0]
     P = np.zeros((N_STATES, N_STATES))
     n = len(PHYSICAL_STATES)
     P[:n, :n] = P_physical
+    P[HALF_DIFFERENCE, HALF_DIFFERENCE] = half_difference_variance
     estimate, P = _reset_clone(model, np.array(estimate), P)
-    return pack_state(estimate, P)
+    return pack_state(estimate, P, gz_last_lsb=gyro_z_bias_lsb, gyro_z_bias_lsb=gyro_z_bias_lsb)
 
 
 def _reset_clone(model: EkfModel, estimate: np.ndarray, P: np.ndarray
@@ -369,9 +467,9 @@ def _reset_clone(model: EkfModel, estimate: np.ndarray, P: np.ndarray
 
     v, J = value_and_jacobian(velocity, estimate)
     T = np.eye(N_STATES)
-    T[5:, :] = J
+    T[CLONE, :] = J
     estimate = estimate.copy()
-    estimate[5:] = v
+    estimate[CLONE] = v
     return estimate, T @ P @ T.T
 
 
@@ -471,14 +569,18 @@ def _predict_step(model: EkfModel, estimate: np.ndarray, covariances: list, pwm,
 
 
 def _joseph(P: np.ndarray, K: np.ndarray, C: np.ndarray, R: np.ndarray) -> np.ndarray:
-    I_KC = np.eye(N_STATES) - K @ C
+    I_KC = np.eye(len(P)) - K @ C
     P = I_KC @ P @ I_KC.T + K @ R @ K.T
     return 0.5 * (P + P.T)
 
 
 def ekf_measurements(model: EkfModel, state: np.ndarray, imu_raw, pulses, pwm
                      ) -> tuple[np.ndarray, tuple]:
-    """What the filter measures this tick: (ay, az, gx, wheel angle) and the signed counts.
+    """The white encoder model's measurements: (ay, az, gx, wheel angle) and the signed counts.
+
+    The counts are signed by each wheel's predicted turn (`signed_counts`); the wheel angle is
+    their mean interval's middle, the wheels' mean angle from their encoders' origin plus white
+    noise of the quantization's variance.
 
     Args:
         model: f and h.
@@ -490,9 +592,10 @@ def ekf_measurements(model: EkfModel, state: np.ndarray, imu_raw, pulses, pwm
     view = EkfFilterState(np.asarray(state, dtype=float))
     estimate = [getattr(view, name) for name in ESTIMATED_STATES]
     counts = signed_counts(model, estimate, (view.counts_left, view.counts_right), pulses,
-                           float(imu_raw[5]), (float(pwm[0]), float(pwm[1])), model.tick_sec)
+                           float(imu_raw[5]) - view.gyro_z_bias_lsb,
+                           (float(pwm[0]), float(pwm[1])), model.tick_sec)
     y = np.array([imu_raw[1], imu_raw[2], imu_raw[3],
-                  0.5 * (counts[0] + counts[1]) / model.counts_per_rad])
+                  (0.5 * (counts[0] + counts[1]) + 0.5) / model.counts_per_rad])
     return y, counts
 
 
@@ -514,18 +617,35 @@ def ekf_tick(model: EkfModel, config: EkfConfig, noise: EkfNoise, timing: Firmwa
     Returns:
         The filter state at ``t_k``.
     """
-    y, counts = ekf_measurements(model, state, imu_raw, pulses, pwm)
-    return ekf_step(model, config, noise, timing, state, y, pwm, counts)
+    if reads_crossings(config):
+        view = EkfFilterState(np.asarray(state, dtype=float))
+        y = np.array([imu_raw[1], imu_raw[2], imu_raw[3], math.nan])
+        counts = (view.counts_left, view.counts_right)
+    else:
+        y, counts = ekf_measurements(model, state, imu_raw, pulses, pwm)
+    return ekf_step(model, config, noise, timing, state, y, pwm, counts, pulses=pulses,
+                    gz_lsb=float(imu_raw[5]))
+
+
+def reads_crossings(config: EkfConfig) -> bool:
+    """Whether the filter reads the encoders' crossings (see `EkfConfig.encoder_model`)."""
+    return config.encoder_model == "crossings" and config.form == "continuous_discrete"
 
 
 def ekf_step(model: EkfModel, config: EkfConfig, noise: EkfNoise, timing: FirmwareTiming,
-             state: np.ndarray, y: np.ndarray, pwm, counts=(0.0, 0.0)) -> np.ndarray:
+             state: np.ndarray, y: np.ndarray, pwm, counts=(0.0, 0.0), pulses=(0.0, 0.0),
+             gz_lsb: float | None = None) -> np.ndarray:
     """`ekf_tick` from the measurement vector on: predict over the interval, then update.
 
     Args:
-        y: The measurements (`MEASUREMENTS`) of the sample at ``t_k``.
+        y: The measurements (`MEASUREMENTS`) of the sample at ``t_k``; with crossing encoders
+            the last (the white model's wheel angle) is not used.
         pwm: The PWM written at tick k-1 (left, right).
-        counts: The signed encoder counts, kept in the state.
+        counts: The white model's signed encoder counts, kept in the state; with interval
+            encoders, the update signs ``pulses`` itself.
+        pulses: The unsigned encoder pulses latched at ``t_k`` (left, right), for interval
+            encoders.
+        gz_lsb: The sample's raw gz, which turns the wheels' half difference; None: no turn.
     """
     view = EkfFilterState(np.asarray(state, dtype=float))
     estimate = np.array([getattr(view, name) for name in ESTIMATED_STATES])
@@ -534,7 +654,16 @@ def ekf_step(model: EkfModel, config: EkfConfig, noise: EkfNoise, timing: Firmwa
     pwm = (float(pwm[0]), float(pwm[1]))
     y = np.asarray(y, dtype=float)
     started = view.started > 0.5
+    bias_z = view.gyro_z_bias_lsb
+    gz_lsb = bias_z if gz_lsb is None else float(gz_lsb)
+    if started:
+        # The half difference over [t_{k-1}, t_k]: the yaw rate by the trapezoid rule.
+        yaw_rate = (model.yaw_gyro_sign * (0.5 * (view.gz_last_lsb + gz_lsb) - bias_z)
+                    / model.gyro_lsb_per_rad_s)
+        estimate[HALF_DIFFERENCE] += (timing.tick_period_sec * model.half_difference_per_yaw
+                                      * yaw_rate)
     disturbed = 0.0
+    crossings = (math.nan,) * 4
     if config.form == "continuous":
         estimate, P, innovation = _continuous_interval(model, config, noise, timing, estimate,
                                                        P, pwm_before, pwm, y, started)
@@ -550,21 +679,152 @@ def ekf_step(model: EkfModel, config: EkfConfig, noise: EkfNoise, timing: Firmwa
                         model, estimate, covariances, interval_pwm,
                         length / config.prediction_steps, [noise.Q, noise.Q_disturbance])
         predicted, C = value_and_jacobian(model.measurement_sampled, estimate)
+        crossings_model = reads_crossings(config)
+        if crossings_model:
+            # The white model's innovation, for the log: the counts' middle less the estimate.
+            middle = (0.5 * (view.counts_left + view.counts_right) + 0.5) / model.counts_per_rad
+            y = np.concatenate((y[:N_GAUSSIAN_IMU], [middle]))
         innovation = y - predicted
+        # The Gaussian measurements: all four, or the IMU's three with crossing encoders.
+        m = N_GAUSSIAN_IMU if crossings_model else N_MEASUREMENTS
+        C_all, C, R = C, C[:m], noise.R[:m, :m]
         P = covariances[0]
-        S = C @ P @ C.T + noise.R
-        nis = float(innovation @ np.linalg.solve(S, innovation))
-        if started and nis > config.disturbance_nis_threshold:
+        S_all = C_all @ P @ C_all.T + noise.R
+        S = S_all[:m, :m]
+        nis = float(innovation[:m] @ np.linalg.solve(S, innovation[:m]))
+        if started and nis > noise.nis_threshold:
             # The model has missed a force (a push): this update trusts the model less.
             disturbed = 1.0
             P = covariances[1]
-            S = C @ P @ C.T + noise.R
+            S_all = C_all @ P @ C_all.T + noise.R
+            S = S_all[:m, :m]
         K = np.linalg.solve(S, C @ P).T
-        estimate = estimate + K @ innovation
-        P = _joseph(P, K, C, noise.R)
-        variance = np.diag(S)
+        estimate = estimate + K @ innovation[:m]
+        P = _joseph(P, K, C, R)
+        variance = np.diag(S_all)
+        if crossings_model:
+            estimate, P, counts, crossings = encoder_update(
+                model, estimate, P, (view.counts_left, view.counts_right), pulses,
+                model.half_difference_per_yaw * model.yaw_gyro_sign * (gz_lsb - bias_z)
+                / model.gyro_lsb_per_rad_s)
     estimate, P = _reset_clone(model, estimate, P)
-    return pack_state(estimate, P, innovation, variance, nis, pwm, counts, 1.0, disturbed)
+    return pack_state(estimate, P, innovation, variance, nis, pwm, counts, 1.0, disturbed,
+                      crossings, gz_lsb, bias_z)
+
+
+def encoder_update(model: EkfModel, estimate: np.ndarray, P: np.ndarray, counts, pulses,
+                   yaw_turn: float = 0.0) -> tuple[np.ndarray, np.ndarray, tuple, tuple]:
+    """Each wheel's pulses as what they are: the edges its wheel crossed in the last tick.
+
+    For each wheel in turn (left, then right, on the left's posterior): its angle from the
+    encoder's origin is linear in the state, ``a = c z`` (`EkfModel.wheel_angles`), and the
+    count n says it is in the interval ``[n q, (n + 1) q)`` (q = one edge). This tick's p
+    pulses (unsigned) move n by ``+p`` or ``-p``: the update takes the sign whose interval has
+    the larger probability under the filter's density of ``a``.
+
+    - **One pulse**: the wheel crossed the edge between the two intervals at a moment in the
+      tick, taken as uniform over it: ``a(t_k) = edge + w tau``, w the wheel's rate relative
+      to the body, tau the time since the crossing. So ``y = edge`` is measured by
+      ``h = a - w T / 2`` with ``R = E[w^2] T^2 / 12`` (w's estimate squared plus its
+      variance): a slow wheel pins its angle to a fraction of an edge.
+    - **Several pulses**: the wheel is somewhere in its new interval. Its density is truncated
+      to the interval and matched by a Gaussian of the truncated one's mean and variance; as z
+      given a is Gaussian, the state moves by ``K (mean' - c m)`` and its covariance by
+      ``-(var - var') K K^T``, ``K = P c^T / (c P c^T)`` (density truncation, as in Simon and
+      Simon's constrained Kalman filtering).
+    - **No pulse**: the wheel is still in its interval. That is information, but only what the
+      density has leaked out of the interval since the last tick is new: truncating the
+      Gaussian again at every tick would take the same interval in over and over, shrink the
+      density and push its mean away from the interval's nearer edge (on the 3-D robot at
+      rest that made the pitch's error twice its variance). So no update: between crossings
+      the wheel's angle is predicted, and the filter's spread of it only grows.
+
+    Returns:
+        The estimate, the covariance, the signed counts and, per wheel, the innovation of a
+        one-pulse crossing and its predicted variance (NaN for a tick without one).
+    """
+    edge = 1.0 / model.counts_per_rad
+    r = model.params.wheel_radius_m
+    tick = model.tick_sec
+    new_counts, crossings = [], []
+    # The wheels' rate relative to the body, less the yaw's share (which the gyro gives).
+    c_rate = np.zeros(N_STATES)
+    c_rate[1], c_rate[3] = 1.0 / r, -1.0
+    for wheel, sign in ((0, -1.0), (1, 1.0)):
+        c = np.zeros(N_STATES)
+        c[0], c[2], c[HALF_DIFFERENCE] = 1.0 / r, -1.0, sign
+        Pc = P @ c
+        mean, var = float(c @ estimate), float(c @ Pc)
+        sd = math.sqrt(var)
+        n_old, p = float(counts[wheel]), float(pulses[wheel])
+        n = n_old
+        if p > 0:
+            n = max((n_old + p, n_old - p), key=lambda k: truncated_normal(
+                mean, sd, k * edge, (k + 1) * edge)[2])
+        new_counts.append(n)
+        low, high = n * edge, (n + 1) * edge
+        if p == 1:
+            crossed = low if n > n_old else high
+            rate = float(c_rate @ estimate) + sign * yaw_turn
+            c_h = c - 0.5 * tick * c_rate
+            predicted = float(c_h @ estimate) - 0.5 * tick * sign * yaw_turn
+            R = (rate * rate + float(c_rate @ P @ c_rate)) * tick * tick / 12.0
+            Ph = P @ c_h
+            S = float(c_h @ Ph) + R
+            K = Ph / S
+            estimate = estimate + K * (crossed - predicted)
+            P = P - np.outer(K, Ph)
+            crossings += [crossed - predicted, S]
+        else:
+            crossings += [math.nan, math.nan]
+            if p > 1:
+                mean_t, var_t, _ = truncated_normal(mean, sd, low, high)
+                K = Pc / var
+                estimate = estimate + K * (mean_t - mean)
+                P = P - (var - var_t) * np.outer(K, K)
+        P = 0.5 * (P + P.T)
+    return estimate, P, tuple(new_counts), tuple(crossings)
+
+
+_LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def normal_cdf(x: float) -> float:
+    """The standard normal CDF."""
+    return 0.5 * math.erfc(-x / math.sqrt(2.0))
+
+
+def log_normal_cdf(x: float) -> float:
+    """log of the standard normal CDF, accurate far into the lower tail (asymptotic series
+    below -30, where erfc nears its underflow)."""
+    if x > -30.0:
+        return math.log(0.5 * math.erfc(-x / math.sqrt(2.0)))
+    inverse = 1.0 / (x * x)
+    return (-0.5 * x * x - math.log(-x) - _LOG_SQRT_2PI
+            + math.log1p(-inverse + 3.0 * inverse**2 - 15.0 * inverse**3))
+
+
+def truncated_normal(mean: float, sd: float, low: float, high: float
+                     ) -> tuple[float, float, float]:
+    """The mean and variance of N(mean, sd^2) truncated to [low, high), and the log of the
+    probability it gave that interval. Stable however far the interval is in a tail: the
+    interval is mirrored to the lower side and the CDFs taken as logs."""
+    a, b = (low - mean) / sd, (high - mean) / sd
+    mirrored = a + b > 0.0
+    if mirrored:
+        a, b = -b, -a
+    log_b, log_a = log_normal_cdf(b), log_normal_cdf(a)
+    log_z = log_b + math.log1p(-math.exp(log_a - log_b)) if log_a < log_b else -math.inf
+    if not math.isfinite(log_z):
+        # An interval of no width, or one no float can tell from it: the point itself.
+        return 0.5 * (low + high), 0.0, log_b
+    ratio_a = math.exp(-0.5 * a * a - _LOG_SQRT_2PI - log_z)
+    ratio_b = math.exp(-0.5 * b * b - _LOG_SQRT_2PI - log_z)
+    shift = ratio_a - ratio_b
+    spread = 1.0 + a * ratio_a - b * ratio_b - shift * shift
+    # Rounding can leave a tiny negative spread for an interval deep in a tail.
+    spread = max(spread, 1e-12 * (b - a) ** 2)
+    return mean + sd * (-shift if mirrored else shift), sd * sd * spread, log_z
 
 
 def _continuous_interval(model: EkfModel, config: EkfConfig, noise: EkfNoise,
@@ -717,7 +977,11 @@ def steady_state_gain(model: EkfModel, config: EkfConfig, noise: EkfNoise,
     """
     if config.form != "continuous_discrete":
         raise ValueError("the steady-state gain is the continuous-discrete filter's")
-    zero = [0.0] * N_STATES
+    # The wheels' half difference is left out: at upright and still it does not move, and no
+    # Gaussian measurement sees it (with the white encoder model nothing does), so it would be
+    # an undetectable random walk that the Riccati equation has no fixed point for.
+    n = HALF_DIFFERENCE
+    zero = [0.0] * n
 
     def tick(estimate):
         moved = predict_estimate(model, timing, estimate, (0.0, 0.0), (0.0, 0.0),
@@ -728,13 +992,22 @@ def steady_state_gain(model: EkfModel, config: EkfConfig, noise: EkfNoise,
     _, Phi = value_and_jacobian(tick, zero)
     _, (Q_d,) = _predict_interval(model, config, noise, timing, np.zeros(N_STATES),
                                   np.zeros((N_STATES, N_STATES)))
-    Q_d = 0.5 * (Q_d + Q_d.T)
+    Q_d = 0.5 * (Q_d + Q_d.T)[:n, :n]
+    # The encoders as the white model reads them: the interval update linearized as additive
+    # quantization noise.
     _, C = value_and_jacobian(model.measurement_sampled, zero)
     _, prior = DiscreteTimeLinearQuadraticRegulator(Phi.T, C.T, Q_d, noise.R)
     prior = 0.5 * (prior + prior.T)
     S = C @ prior @ C.T + noise.R
     gain = np.linalg.solve(S, C @ prior).T
     posterior = _joseph(prior, gain, C, noise.R)
+
+    # Back to the whole state, the half difference with no gain and no spread.
+    full_gain = np.zeros((N_STATES, N_MEASUREMENTS))
+    full_gain[:n] = gain
+    full_prior, full_posterior = np.zeros((2, N_STATES, N_STATES))
+    full_prior[:n, :n], full_posterior[:n, :n] = prior, posterior
+    gain, prior, posterior = full_gain, full_prior, full_posterior
     # The reset of the clone after the update, as `ekf_step` makes it.
     _, posterior = _reset_clone(model, np.zeros(N_STATES), posterior)
     return SteadyState(gain=gain, prior=prior, posterior=posterior)
@@ -766,4 +1039,4 @@ def fixed_gain_step(model: EkfModel, timing: FirmwareTiming, steps: int, gain: n
     posterior = [prior[i] + sum(gain[i][j] * innovation[j] for j in range(N_MEASUREMENTS))
                  for i in range(N_STATES)]
     forward, up = model.chip_velocity(posterior[1], posterior[2], posterior[3])
-    return posterior[:5] + [forward, up]
+    return posterior[:5] + [forward, up] + posterior[HALF_DIFFERENCE:]

@@ -5,8 +5,9 @@ A run with the EKF (`botlab.diagrams.tumbler.runs.balance.simulate_tumbler` with
 with the 3-D simulation's truth, in the filter's own coordinates:
 
 - x is the distance the wheels have rolled from the encoders' origin plus ``r * pitch``:
-  ``r * (mean wheel angle relative to the body - its value at t = 0 + pitch)``, which the
-  filter's h reads as ``x / r - pitch``;
+  ``r * (mean wheel angle relative to the body + pitch)``, each wheel's angle taken from its
+  encoder's origin, the edge below where it started (`encoder_angles`), which the filter's h
+  reads as ``x / r - pitch``;
 - x_dot is ``r * (mean wheel rate relative to the body + pitch rate)``;
 - pitch and pitch rate are the chassis's (`botlab.systems.tumbler.body_motion`);
 - the gyro bias is the chip's own zero-rate offset on its x axis (``imu.gyro_offset_dps[0]``).
@@ -41,16 +42,34 @@ from botlab.systems.tumbler.sagittal_plant import sagittal_parameters
 N_PHYSICAL = len(PHYSICAL_STATES)
 
 
+def encoder_angles(table: dict, config: TumblerConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Each wheel's true angle relative to the body from its encoder's origin, the edge below
+    where it started (left, right), rad: what the filter's counts measure."""
+    edge = 2.0 * math.pi / config.encoder.counts_per_wheel_rev
+    angles = []
+    for side in ("left", "right"):
+        angle = table[f"wheel_angle_{side}_rad"]
+        angles.append(angle - edge * math.floor(angle[0] / edge))
+    return angles[0], angles[1]
+
+
 def ekf_truth(table: dict, config: TumblerConfig) -> np.ndarray:
     """The true value of the filter's physical states at each row, shape (rows, 5)."""
-    wheel = 0.5 * (table["wheel_angle_left_rad"] + table["wheel_angle_right_rad"])
+    left, right = encoder_angles(table, config)
+    wheel = 0.5 * (left + right)
     pitch = np.radians(table["pitch_deg"])
     pitch_rate = np.radians(table["pitch_rate_dps"])
     wheel_rate = 0.5 * (table["wheel_rate_left"] + table["wheel_rate_right"])
     r = wheel_radius(config.plant)
     bias = np.full_like(pitch, math.radians(config.imu.gyro_offset_dps[0]))
-    return np.column_stack((r * (wheel - wheel[0] + pitch), r * (wheel_rate + pitch_rate), pitch,
+    return np.column_stack((r * (wheel + pitch), r * (wheel_rate + pitch_rate), pitch,
                             pitch_rate, bias))
+
+
+def half_difference_truth(table: dict, config: TumblerConfig) -> np.ndarray:
+    """The wheels' true half difference, (right - left) / 2 from their encoders' origins."""
+    left, right = encoder_angles(table, config)
+    return 0.5 * (right - left)
 
 
 def logged_ekf_states(table: dict) -> np.ndarray:

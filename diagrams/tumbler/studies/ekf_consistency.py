@@ -51,11 +51,13 @@ from botlab.systems.config import dump_config, load_config
 from botlab.systems.tumbler.config import TumblerConfig
 from botlab.systems.tumbler.ekf_model import MEASUREMENTS, PHYSICAL_STATES
 from botlab.systems.tumbler.extended_kalman_filter import (
+    CROSSING_FIELDS,
     INNOVATION_VARIANCE_FIELDS,
     EkfFilterState,
     aligned_ekf_state,
     covariance_of,
     ekf_step,
+    gaussian_measurements,
     rk4_sagittal_step,
 )
 
@@ -87,13 +89,15 @@ def chi2_band(dof: int, runs: int, probability: float = 0.95) -> tuple[float, fl
 @dataclass
 class RunFigures:
     """Per tick of one run: NEES (5 states and without x), each state's normalised squared
-    error, NIS and the normalised innovations."""
+    error, NIS, the normalised innovations of the Gaussian measurements and (crossings encoder
+    model) of each wheel's crossings, NaN at a tick without one."""
 
     nees: np.ndarray
     nees_without_x: np.ndarray
     normalized_errors: np.ndarray
     nis: np.ndarray
     normalized_innovations: np.ndarray
+    normalized_crossings: np.ndarray
 
     def to_data(self) -> dict:
         """Lists, for a Dask result."""
@@ -106,7 +110,9 @@ class RunFigures:
 
 
 def _figures(error: np.ndarray, covariance: np.ndarray, nis: np.ndarray,
-             innovation: np.ndarray, variance: np.ndarray) -> RunFigures:
+             innovation: np.ndarray, variance: np.ndarray, crossings: np.ndarray,
+             measured: int) -> RunFigures:
+    """A run's figures; ``measured`` is how many of the innovations are Gaussian samples."""
     solved = np.linalg.solve(covariance, error[..., None])[..., 0]
     reduced = covariance[:, 1:, 1:]
     solved_reduced = np.linalg.solve(reduced, error[:, 1:, None])[..., 0]
@@ -115,7 +121,14 @@ def _figures(error: np.ndarray, covariance: np.ndarray, nis: np.ndarray,
         nees=np.einsum("ki,ki->k", error, solved),
         nees_without_x=np.einsum("ki,ki->k", error[:, 1:], solved_reduced),
         normalized_errors=error**2 / diagonal, nis=nis,
-        normalized_innovations=innovation / np.sqrt(variance))
+        normalized_innovations=innovation[:, :measured] / np.sqrt(variance[:, :measured]),
+        normalized_crossings=crossings[:, 0::2] / np.sqrt(crossings[:, 1::2]))
+
+
+def _crossings(states: np.ndarray) -> np.ndarray:
+    """The crossing innovations and variances of logged filter states (rows, 4)."""
+    return np.column_stack([states[:, EkfFilterState.get_fields().index(name)]
+                            for name in CROSSING_FIELDS])
 
 
 def simulation_run(item: dict, common: dict) -> dict:
@@ -127,9 +140,11 @@ def simulation_run(item: dict, common: dict) -> dict:
     estimates = aligned(run.table, config)
     variance = np.column_stack([run.table[f"ekf_{name}"][1:]
                                 for name in INNOVATION_VARIANCE_FIELDS])
+    crossings = np.column_stack([run.table[f"ekf_{name}"][1:] for name in CROSSING_FIELDS])
     skip = common["skip_ticks"]
     return _figures(estimates.error[skip:], estimates.covariance[skip:], estimates.nis[skip:],
-                    estimates.innovation[skip:], variance[skip:]).to_data()
+                    estimates.innovation[skip:], variance[skip:], crossings[skip:],
+                    gaussian_measurements(config.ekf)).to_data()
 
 
 def model_run(item: dict, common: dict) -> dict:
@@ -144,6 +159,11 @@ def model_truth_figures(config: TumblerConfig, seed: int, duration_sec: float,
                         substeps: int = 1) -> RunFigures:
     """The filter on a truth that is its own model (see the module docstring).
 
+    The truth's wheels start anywhere in their first encoder interval and turn with f (no yaw:
+    the gyro's gz is noise alone, which the filter's half difference integrates); with the
+    crossings encoder model the pulses are what the counter would count of those angles at
+    each tick, with the white one the mean angle plus noise of its R.
+
     Args:
         config: The robot (its EKF settings, chip and encoders).
         seed: Seeds the process noise, the measurement noise and the start.
@@ -157,7 +177,7 @@ def model_truth_figures(config: TumblerConfig, seed: int, duration_sec: float,
     rng = np.random.default_rng([seed, 0xE4F])
     gyro_lsb = model.gyro_lsb_per_rad_s
     # The alignment on synthetic held samples gives the filter's start and P0; the truth is
-    # drawn from that P0 around it.
+    # drawn from that P0 around it, its wheels anywhere in their first interval.
     tilt = math.radians(tilt_deg)
     bias_true = rng.normal(0.0, math.radians(0.5))
     held = np.zeros((400, 6))
@@ -166,11 +186,23 @@ def model_truth_figures(config: TumblerConfig, seed: int, duration_sec: float,
     held[:, 1] = g_lsb * math.sin(tilt) + sigma[0] * rng.standard_normal(400)
     held[:, 2] = g_lsb * math.cos(tilt) + sigma[1] * rng.standard_normal(400)
     held[:, 3] = gyro_lsb * bias_true + sigma[2] * rng.standard_normal(400)
+    held[:, 5] = sigma[2] * rng.standard_normal(400)
     state = aligned_ekf_state(model, ekf, noise, held)
     view = EkfFilterState(state)
     P0 = covariance_of(state)[:N_PHYSICAL, :N_PHYSICAL]
     truth = (np.array([getattr(view, name) for name in PHYSICAL_STATES])
              + np.linalg.cholesky(P0) @ rng.standard_normal(N_PHYSICAL))
+    r = model.params.wheel_radius_m
+    edge = 1.0 / model.counts_per_rad
+    phases = rng.uniform(0.0, edge, 2)
+    truth[0] = r * (phases.mean() + truth[2])
+    half_difference = 0.5 * (phases[1] - phases[0])
+
+    def wheel_edges(t):
+        mean = t[0] / r - t[2]
+        return np.floor(np.array([mean - half_difference, mean + half_difference]) / edge)
+
+    edges_before = wheel_edges(truth)
     v_prev = model.chip_velocity(truth[1], truth[2], truth[3])
     density = np.diag(noise.Q)[:N_PHYSICAL]
     gains = config.gains
@@ -184,13 +216,19 @@ def model_truth_figures(config: TumblerConfig, seed: int, duration_sec: float,
         clean = model.readings(truth[0], truth[2], truth[3], truth[4],
                                (v_now[0] - v_prev[0]) / tick, (v_now[1] - v_prev[1]) / tick)
         y = np.array(clean) + sigma * rng.standard_normal(len(MEASUREMENTS))
-        state = ekf_step(model, ekf, noise, timing, state, y, pwm_now)
+        edges_now = wheel_edges(truth)
+        pulses = np.abs(edges_now - edges_before).tolist()
+        edges_before = edges_now
+        gz = float(sigma[2] * rng.standard_normal())
+        state = ekf_step(model, ekf, noise, timing, state, y, pwm_now, pulses=pulses,
+                         gz_lsb=gz)
         view = EkfFilterState(state)
         estimate = np.array([getattr(view, name) for name in PHYSICAL_STATES])
         variance = np.array([getattr(view, name) for name in INNOVATION_VARIANCE_FIELDS])
         innovation = np.array([getattr(view, f"innovation_{name}") for name in MEASUREMENTS])
         rows.append((estimate - truth, covariance_of(state)[:N_PHYSICAL, :N_PHYSICAL],
-                     view.nis, innovation, variance))
+                     view.nis, innovation, variance,
+                     np.array([getattr(view, name) for name in CROSSING_FIELDS])))
         # The firmware's balance PD on the estimate, written at t_k + latency.
         u = gains.kp_balance * math.degrees(view.pitch_rad) + gains.kd_balance * math.degrees(
             view.pitch_rate_rad_s)
@@ -205,9 +243,10 @@ def model_truth_figures(config: TumblerConfig, seed: int, duration_sec: float,
                 sagittal = rk4_sagittal_step(model, truth[:4].tolist(), pwm, dt)
                 truth = np.array(sagittal + [truth[4]])
                 truth = truth + np.sqrt(density * dt) * rng.standard_normal(N_PHYSICAL)
-    error, covariance, nis, innovation, variance = (np.array(column) for column in zip(
-        *rows[skip_ticks:], strict=True))
-    return _figures(error, covariance, nis, innovation, variance)
+    error, covariance, nis, innovation, variance, crossing = (
+        np.array(column) for column in zip(*rows[skip_ticks:], strict=True))
+    return _figures(error, covariance, nis, innovation, variance, crossing,
+                    gaussian_measurements(ekf))
 
 
 # --------------------------------------------------------------------------------------------
@@ -234,9 +273,17 @@ class ConsistencyReport:
     # Each state's mean e_i^2 / P_ii and each measurement's mean nu_i^2 / S_ii (1 if right).
     normalized_error_by_state: dict = field(default_factory=dict)
     normalized_innovation_by_measurement: dict = field(default_factory=dict)
-    # Per measurement: the autocorrelation at LAGS, and its band.
+    # Per Gaussian measurement: the autocorrelation at LAGS, and its band.
     autocorrelation: dict = field(default_factory=dict)
     autocorrelation_band: float = 0.0
+    # The NIS's degrees of freedom: the Gaussian measurements (4, or 3 with crossings).
+    nis_dof: int = len(MEASUREMENTS)
+    # The crossings encoder model: how many one-pulse crossings, their mean nu^2 / S (1 if
+    # right), the correlation of each with the same wheel's next one, and that one's band.
+    crossings: int = 0
+    crossing_normalized_innovation: float = math.nan
+    crossing_autocorrelation: float = math.nan
+    crossing_autocorrelation_band: float = math.nan
     wall_s: float = 0.0
 
     @property
@@ -265,11 +312,12 @@ def summarize_runs(figures: list[RunFigures], truth: str, form: str) -> Consiste
         inside = float(np.mean((average >= band[0]) & (average <= band[1])))
         return float(stack[name].mean()), band, inside
 
+    measured = innovations.shape[2]
     nees = per_tick("nees", N_PHYSICAL)
     reduced = per_tick("nees_without_x", len(WITHOUT_X))
-    nis = per_tick("nis", len(MEASUREMENTS))
+    nis = per_tick("nis", measured)
     autocorrelation = {}
-    for i, name in enumerate(MEASUREMENTS):
+    for i, name in enumerate(MEASUREMENTS[:measured]):
         series = innovations[:, :, i]
         values = []
         for lag in LAGS:
@@ -285,9 +333,28 @@ def summarize_runs(figures: list[RunFigures], truth: str, form: str) -> Consiste
         normalized_error_by_state={name: float(errors[:, :, i].mean())
                                    for i, name in enumerate(PHYSICAL_STATES)},
         normalized_innovation_by_measurement={name: float(np.mean(innovations[:, :, i] ** 2))
-                                              for i, name in enumerate(MEASUREMENTS)},
+                                              for i, name in enumerate(MEASUREMENTS[:measured])},
         autocorrelation=autocorrelation,
-        autocorrelation_band=1.96 / math.sqrt(n * ticks))
+        autocorrelation_band=1.96 / math.sqrt(n * ticks), nis_dof=measured,
+        **_crossing_figures(figures))
+
+
+def _crossing_figures(figures: list[RunFigures]) -> dict:
+    """The crossings' figures: each wheel's one-pulse crossings in their order in each run."""
+    series = [column[np.isfinite(column)] for f in figures
+              for column in f.normalized_crossings.T]
+    count = sum(len(z) for z in series)
+    if count == 0:
+        return {}
+    pairs = [(z[:-1], z[1:]) for z in series if len(z) > 1]
+    lagged = sum(float(np.sum(a * b)) for a, b in pairs)
+    energy = math.sqrt(sum(float(np.sum(a * a)) for a, _ in pairs)
+                       * sum(float(np.sum(b * b)) for _, b in pairs))
+    n_pairs = sum(len(a) for a, _ in pairs)
+    return {"crossings": count,
+            "crossing_normalized_innovation": float(np.mean(np.concatenate(series) ** 2)),
+            "crossing_autocorrelation": lagged / energy if energy > 0 else math.nan,
+            "crossing_autocorrelation_band": 1.96 / math.sqrt(n_pairs) if n_pairs else math.nan}
 
 
 def run_items(runs: int, seed: int = 0, tilt: float = 1.0) -> list[dict]:
@@ -371,7 +438,7 @@ def format_consistency(report: ConsistencyReport) -> str:
                   report.nees_fraction_in_band, inside["nees"]),
              line("NEES (without x)", report.nees_without_x_mean, report.nees_without_x_band,
                   report.nees_without_x_fraction_in_band, inside["nees_without_x"]),
-             line(f"NIS ({len(MEASUREMENTS)} measurements)", report.nis_mean, report.nis_band,
+             line(f"NIS ({report.nis_dof} measurements)", report.nis_mean, report.nis_band,
                   report.nis_fraction_in_band, inside["nis"]),
              "  mean e^2 / P by state:   " + ", ".join(
                  f"{k} {v:.2f}" for k, v in report.normalized_error_by_state.items()),
@@ -381,6 +448,11 @@ def format_consistency(report: ConsistencyReport) -> str:
              f"(white: within +-{report.autocorrelation_band:.3f}):"]
     for name, values in report.autocorrelation.items():
         lines.append(f"    {name:<16} " + "  ".join(f"{v:+.3f}" for v in values))
+    if report.crossings:
+        lines.append(f"  encoder crossings: {report.crossings}, mean nu^2 / S "
+                     f"{report.crossing_normalized_innovation:.2f}, each with the same wheel's "
+                     f"next {report.crossing_autocorrelation:+.3f} (white: within "
+                     f"+-{report.crossing_autocorrelation_band:.3f})")
     return "\n".join(lines)
 
 

@@ -114,7 +114,7 @@ def _tick(ekf: EkfLoop, gains: CascadeGains, z: list, w, period_count: int
                     + 0.5 * (s["pending_pulses_left"] + s["pending_pulses_right"])
                     / counts_per_rad)
     # t_k + latency: the EKF's update, from its estimate of t_{k-1}.
-    estimate = [x_estimate] + [s[name] for name in _EKF_STATES[1:7]]
+    estimate = [x_estimate] + [s[name] for name in _EKF_STATES[1:7]] + [zero]
     pwm_common = 0.5 * (s["pwm_left"] + s["pwm_right"])
     posterior = fixed_gain_step(model, config.timing, ekf.steps, ekf.steady.gain.tolist(),
                                 estimate, [ay, az, gx, counts_angle],

@@ -97,7 +97,7 @@ def estimate_run(item: dict, common: dict) -> dict:
                            seed=item["seed"], with_ekf=True)
     table = run.table
     errors = pitch_errors_deg(table)
-    continuous = dataclasses.replace(config.ekf, form="continuous")
+    continuous = dataclasses.replace(config.ekf, form="continuous", encoder_model="white")
     model, _, _ = ekf_for(config)
     states = replay_ekf(table, config, continuous, model=model)
     errors["ekf_continuous"] = np.degrees(states[1:, 2]) - table["pitch_deg"][:-1]
