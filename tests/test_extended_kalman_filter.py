@@ -26,12 +26,13 @@ from botlab.diagrams.tumbler.studies.ekf_stability import analyze_tumbler_ekf
 from botlab.diagrams.tumbler.wiring import build_tumbler
 from botlab.systems.config import ConfigError
 from botlab.systems.tumbler.config import TumblerConfig, load_tumbler_config, without_sensor_errors
-from botlab.systems.tumbler.drive_train import drive_train_preset, wheel_torque
-from botlab.systems.tumbler.ekf_model import value_and_jacobian
+from botlab.systems.tumbler.drive_train import wheel_torque
+from botlab.systems.tumbler.ekf_model import friction_statistics, value_and_jacobian
 from botlab.systems.tumbler.extended_kalman_filter import (
     EkfConfig,
     covariance_of,
     ekf_step,
+    encoder_update,
     pack_state,
     predict_estimate,
     steady_state_gain,
@@ -39,13 +40,8 @@ from botlab.systems.tumbler.extended_kalman_filter import (
 from botlab.systems.tumbler.push import PushConfig
 from botlab.systems.tumbler.sagittal_plant import linearize_sagittal, sagittal_parameters
 
-# The EKF's f (botlab.systems.tumbler.ekf_model) has the drive train's back-EMF and viscous
-# friction but not its Coulomb friction, so these checks of f and of the filter against the 3-D
-# robot run on the datasheet motor, which has none. On the default kit motor (issue 18) the
-# stuck wheels make the PWM-0 fall slower than f predicts (4.8 deg at 1 s against more than 7),
-# the NIS gate fires at rest as well as in the push, and a 3-D innovation ratio (nu^2 / S) falls
-# to 0.25: f needs the dead band before the EKF meets the kit motor.
-CONFIG = dataclasses.replace(TumblerConfig(), drive_train=drive_train_preset("datasheet"))
+# The kit's robot (its motors with their Coulomb friction, issue 18), which the EKF's f has too.
+CONFIG = TumblerConfig()
 
 
 @pytest.fixture(scope="module")
@@ -71,8 +67,9 @@ def push_run():
 
 
 def test_f_is_the_sagittal_plant_that_analyze_linearizes(model):
+    # Without a step there is no Coulomb friction in f (a linearization has none).
     linear = linearize_sagittal(sagittal_parameters(CONFIG.plant, CONFIG.drive_train))
-    _, A = model.derivative_and_jacobian([0.0] * 4, (0.0, 0.0))
+    _, A, _ = model.derivative_and_jacobian([0.0] * 4, (0.0, 0.0))
     np.testing.assert_allclose(A, linear.A, rtol=1e-9, atol=1e-9)
     # With respect to the PWM on both motors (smooth: the truncation has no derivative).
     _, B = value_and_jacobian(lambda u: model.derivative([0.0] * 4, (u[0], u[0])), [0.0])
@@ -122,17 +119,19 @@ def test_jacobians_match_finite_differences(model, seed):
 
 
 def test_the_prediction_alone_tracks_the_3d_fall_within_5_percent(fall, model):
-    # Let go at 0.01 deg with the motors short-braked, the robot falls to 7.7 deg in 1 s; f
-    # from the true start, with the same PWM and no update, stays within 5 % of its pitch.
+    # Let go at 0.01 deg with the motors short-braked, the robot falls to 4.8 deg in 1 s (the
+    # motors' Coulomb friction holds the wheels; without it, 7.7 deg); f from the true start,
+    # with the same PWM and no update, stays within 5 % of its pitch (3.8 % at worst). Without
+    # the friction in f it is 42 % off.
     config, table = fall
     truth = ekf_truth(table, config)
-    estimate = list(truth[0]) + list(model.chip_velocity(*truth[0][1:4]))
+    estimate = list(truth[0]) + list(model.chip_velocity(*truth[0][1:4])) + [0.0]
     predicted = [estimate[2]]
     for _ in range(len(truth) - 1):
         estimate = predict_estimate(model, config.timing, estimate, (0.0, 0.0), (0.0, 0.0), 1)
         predicted.append(estimate[2])
     pitch = np.radians(table["pitch_deg"])
-    assert math.degrees(pitch[-1]) > 7.0
+    assert 4.5 < math.degrees(pitch[-1]) < 5.2
     assert np.all(np.abs(np.array(predicted) - pitch) <= 0.05 * np.abs(pitch) + 1e-5)
 
 
@@ -216,10 +215,12 @@ def test_the_lqr_takes_the_ekfs_state():
     assert handles.lqr.GetInputPort("estimate").size() == 4
 
 
-def test_the_steady_state_gain_is_the_filters_fixed_point(model):
+def test_the_steady_state_gain_is_the_filters_fixed_point():
     # The steady state reads the encoders as the white model does (the crossings' update is a
     # quantizer's, linearized as white quantization noise), so it is that filter's fixed point.
-    _, ekf, noise = ekf_for(CONFIG, dataclasses.replace(CONFIG.ekf, encoder_model="white"))
+    # And, as a linearization at rest, without the motors' Coulomb friction.
+    model, ekf, noise = ekf_for(CONFIG, dataclasses.replace(CONFIG.ekf, encoder_model="white"),
+                                coulomb=False)
     steady = steady_state_gain(model, ekf, noise, CONFIG.timing)
     at_rest = np.array(model.measurement_sampled([0.0] * 8))
     state = pack_state(np.zeros(8), steady.posterior, started=1.0)
@@ -253,22 +254,35 @@ def test_chi_square_quantiles():
 def test_nees_and_nis_are_in_their_bands_over_50_runs_on_the_filters_own_model():
     report = check_consistency("model", runs=50, duration_sec=0.4, local=True, progress=False)
     assert all(report.in_band.values()), report
-    assert report.nees_fraction_in_band > 0.85 and report.nis_fraction_in_band > 0.85
+    assert report.nis_fraction_in_band > 0.85 and report.nis_dof == 3
+    # Each state within 40 % of its variance. Where the friction holds the wheels, the
+    # covariance's RK4 keeps a third of the wheels' rate spread over a step (the mean keeps
+    # none), so x_dot and pitch_rate are a little conservative (about 0.8): the NEES's mean is
+    # in its band, but below it at a third of the ticks.
+    for name, ratio in report.normalized_error_by_state.items():
+        assert 0.6 < ratio < 1.4, (name, ratio)
     band = report.autocorrelation_band
     for values in report.autocorrelation.values():
         assert abs(values[0]) < 2.0 * band
+    # The crossings: hundreds of them, as the filter expects them and uncorrelated.
+    assert report.crossings > 300
+    assert 0.85 < report.crossing_normalized_innovation < 1.2
+    assert abs(report.crossing_autocorrelation) < report.crossing_autocorrelation_band
 
 
-def test_the_innovations_of_the_3d_runs():
+def test_the_3d_runs_are_consistent():
     # Small: 6 runs of 1 s (the full campaign, 50 runs of 3 s, is in the README).
     report = check_consistency("simulation", runs=6, duration_sec=1.0, config=CONFIG,
                                local=True, progress=False, skip_ticks=20)
     ratios = report.normalized_innovation_by_measurement
     for name in ("ay_lsb", "az_lsb", "gx_lsb"):
         assert 0.7 < ratios[name] < 1.4
-    assert report.in_band["nis"]
+    assert report.in_band["nis"] and report.in_band["nees"], report
     for name in ("ay_lsb", "az_lsb"):
         assert abs(report.autocorrelation[name][0]) < 2.0 * report.autocorrelation_band
+    # x as sure as it is right: the white encoder model's e^2 / P was 5 to 12 on these runs.
+    assert 0.4 < report.normalized_error_by_state["x_m"] < 2.0
+    assert 0.7 < report.crossing_normalized_innovation < 1.4
 
 
 def test_a_q_or_r_that_is_not_positive_definite_is_a_clear_error(tmp_path):
@@ -302,3 +316,38 @@ def test_the_command_line(tmp_path, capsys):
     header = (tmp_path / "log.csv").read_text().splitlines()[0].split(",")
     for column in ("ekf_pitch_deg", "ekf_var_pitch_rad", "ekf_innovation_ay_lsb", "ekf_nis"):
         assert column in header
+
+
+def test_a_pulse_takes_the_sign_of_the_likelier_interval_and_pins_the_wheel(model):
+    # Each wheel 0.1 edge above its interval's lower edge and still: a pulse is a crossing of
+    # that edge, downwards, whatever the predicted turn's sign.
+    edge = 1.0 / model.counts_per_rad
+    r = model.params.wheel_radius_m
+    estimate = np.zeros(8)
+    estimate[0] = r * 5.1 * edge
+    P = np.diag([(r * 0.2 * edge) ** 2, 1e-6, 1e-8, 1e-4, 1e-8, 0.0, 0.0, (0.2 * edge) ** 2])
+    after, P_after, counts, crossings = encoder_update(model, estimate, P, (5.0, 5.0), (1.0, 0.0))
+    assert counts == (4.0, 5.0)
+    # The left wheel's angle moves to the edge it crossed (5 q), within its turn in a tick.
+    left = after[0] / r - after[2] - after[7]
+    assert abs(left - 5.0 * edge) < 0.05 * edge
+    assert np.isfinite(crossings[0]) and np.isnan(crossings[2])
+    # The right wheel had no pulse, so no crossing; the left one's tells the half difference.
+    assert P_after[7, 7] < P[7, 7]
+
+
+def test_the_friction_holds_a_wheel_in_its_band_and_slides_one_beyond(model):
+    h, gain = 0.0025, 1700.0
+    band = 2.0 * h * gain * model.coulomb_nm
+    # Inside the band the wheels end the step at rest; beyond it they lose the band.
+    held = model.implicit_friction(0.01, 0.5 * band / h, gain, h)
+    assert 0.01 + h * (0.5 * band / h + gain * held) == pytest.approx(0.0, abs=1e-12)
+    sliding = model.implicit_friction(0.0, 3.0 * band / h, gain, h)
+    assert sliding == pytest.approx(-2.0 * model.coulomb_nm)
+    # Statistically: a point is the deterministic friction; a spread across the band's edge
+    # has a mean slope between the held one (-1 / h beta) and the sliding one (0).
+    mean, slope, residual = friction_statistics(0.5 * band, 0.0, 0.0, band, h * gain)
+    assert mean == pytest.approx(-0.5 * band / (h * gain)) and residual == 0.0
+    mean, slope, residual = friction_statistics(band, 0.1 * band, 0.0, band, h * gain)
+    assert -1.0 / (h * gain) < slope < 0.0 and residual > 0.0
+    assert slope == pytest.approx(-0.5 / (h * gain), rel=1e-9)

@@ -296,7 +296,7 @@ def _add_ekf(builder: DiagramBuilder, config: TumblerConfig, handles: TumblerHan
     params = sagittal_parameters(config.plant, config.drive_train)
     model = EkfModel(params, config.drive_train, config.imu, config.encoder,
                      config.timing.tick_period_sec)
-    noise = ekf_noise(config.imu, config.encoder, config.ekf)
+    noise = ekf_noise(config.imu, config.encoder, config.ekf, model.wheel_torque_response())
     ekf = builder.AddNamedSystem("ekf", ExtendedKalmanFilter(model, config.ekf, config.timing,
                                                              noise))
     builder.Connect(imu_sample.get_output_port(), ekf.GetInputPort("imu_sample"))

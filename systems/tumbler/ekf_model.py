@@ -61,6 +61,7 @@ from botlab.systems.tumbler.drive_train import (
     PWM_FULL,
     DriveTrainConfig,
     analog_write_duty,
+    coulomb_friction,
     drive_torque_gain,
     loaded_battery_voltage,
     short_brake_damping,
@@ -125,14 +126,18 @@ class EkfModel:
     Args:
         params: The sagittal plant's numbers (`botlab.systems.tumbler.sagittal_plant`).
         drive_train: The drive train whose torque f applies (healthy, at the battery's
-            open-circuit voltage; faults are the robot's, not the filter's, knowledge).
+            open-circuit voltage; faults are the robot's, not the filter's, knowledge), with
+            its motors' Coulomb friction.
+        coulomb: Whether f has the Coulomb friction (a linearization at rest leaves it out, as
+            `botlab analyze` does: there a wheel would be stuck).
         imu: The chip's configuration: full scales (the sensitivities h uses).
         encoder: Counts per wheel turn.
         tick_sec: The firmware's tick, the accelerometer's averaging window.
     """
 
     def __init__(self, params: SagittalParameters, drive_train: DriveTrainConfig,
-                 imu: Mpu6050Config, encoder: EncoderConfig, tick_sec: float):
+                 imu: Mpu6050Config, encoder: EncoderConfig, tick_sec: float,
+                 coulomb: bool = True):
         imu.check("imu")
         encoder.check("encoder")
         drive_train.check("drive_train")
@@ -141,6 +146,8 @@ class EkfModel:
         handles = sagittal_multibody_plant(params)
         plant = handles.plant
         self._positions = (handles.x_joint.position_start(), handles.pitch_joint.position_start())
+        self._velocity_order = (handles.x_joint.velocity_start(),
+                                handles.pitch_joint.velocity_start())
         nq = plant.num_positions()
         self._velocities = (nq + handles.x_joint.velocity_start(),
                             nq + handles.pitch_joint.velocity_start())
@@ -157,6 +164,8 @@ class EkfModel:
         self._v_oc = drive_train.battery.open_circuit_voltage_v
         self._damping = short_brake_damping(drive_train, G)
         self._standby = drive_train.standby
+        # Each wheel's Coulomb friction, N m at the wheel (0: none).
+        self.coulomb_nm = coulomb_friction(drive_train, G) if coulomb else 0.0
         # The chip: its point and axes on the chassis, and the datasheet sensitivities.
         self._chip_x, _, self._chip_z = params.imu_position_m
         self._R_CS = params.imu_rotation
@@ -192,11 +201,40 @@ class EkfModel:
         drive = self._torque_gain * (duties[0] + duties[1]) * volts / self._resistance
         return drive - 2.0 * self._damping * rate
 
-    def derivative(self, sagittal, pwm) -> list:
+    def derivative(self, sagittal, pwm, step_sec: float | None = None, yaw_rate: float = 0.0,
+                   friction=None) -> list:
         """f: the time derivative of (x, x_dot, pitch, pitch_rate) at a PWM (left, right).
+
+        With the motors' Coulomb friction (``coulomb_nm`` above 0), the friction is either given
+        (``friction``: both wheels' torque on the wheels, against the body, N m) or found for a
+        step of ``step_sec`` (`implicit_friction`); with neither, f has none.
 
         Float in, float out; any AutoDiffXd in, AutoDiffXd out (derivatives of any size).
         """
+        return self.derivative_and_friction(sagittal, pwm, step_sec, yaw_rate, friction)[0]
+
+    def derivative_and_friction(self, sagittal, pwm, step_sec: float | None = None,
+                                yaw_rate: float = 0.0, friction=None) -> tuple[list, object]:
+        """`derivative` and the friction torque it applied (0.0 without friction)."""
+        x, x_dot, pitch, pitch_rate = sagittal
+        with_friction = self.coulomb_nm > 0.0 and (friction is not None or step_sec is not None)
+        x_ddot, pitch_ddot, response = self._free_dynamics(sagittal, pwm, with_friction)
+        if not with_friction:
+            return [x_dot, x_ddot, pitch_rate, pitch_ddot], 0.0 if friction is None else friction
+        if friction is None:
+            r = self.params.wheel_radius_m
+            friction = self.implicit_friction(
+                x_dot / r - pitch_rate, x_ddot / r - pitch_ddot,
+                response[0] / r - response[1], step_sec, yaw_rate)
+        return [x_dot, x_ddot + response[0] * friction, pitch_rate,
+                pitch_ddot + response[1] * friction], friction
+
+    def _free_dynamics(self, sagittal, pwm, with_response: bool) -> tuple:
+        """The accelerations (x_ddot, pitch_ddot) without Coulomb friction, and (with
+        ``with_response``) their response to a friction torque of 1 N m on the wheels, against
+        the body: ``M^-1 c`` for the generalized force ``c = (1 / r, -1)`` in (x, pitch). The
+        wheels' rate relative to the body is ``c v``, so ``c M^-1 c`` is that rate's
+        acceleration per N m."""
         x, x_dot, pitch, pitch_rate = sagittal
         torque = self.wheel_torque(x_dot, pitch_rate, pwm[0], pwm[1])
         force = torque / self.params.wheel_radius_m
@@ -215,12 +253,144 @@ class EkfModel:
         fixed.GetMutableData().get_mutable_value().SetFromVector(
             np.array(actuation, dtype=object if autodiff else float))
         derivatives = plant.EvalTimeDerivatives(context).CopyToVector()
-        return [x_dot, derivatives[self._velocities[0]], pitch_rate,
-                derivatives[self._velocities[1]]]
+        x_ddot, pitch_ddot = derivatives[self._velocities[0]], derivatives[self._velocities[1]]
+        if not with_response:
+            return x_ddot, pitch_ddot, None
+        mass = plant.CalcMassMatrix(context)
+        ix, ip = self._velocity_order
+        c = [0.0, 0.0]
+        c[ix], c[ip] = 1.0 / self.params.wheel_radius_m, -1.0
+        a, b, d = mass[0][0], mass[0][1], mass[1][1]
+        determinant = a * d - b * b
+        solved = [(d * c[0] - b * c[1]) / determinant, (a * c[1] - b * c[0]) / determinant]
+        return x_ddot, pitch_ddot, (solved[ix], solved[ip])
 
-    def derivative_and_jacobian(self, sagittal, pwm) -> tuple[np.ndarray, np.ndarray]:
-        """f and A = df/dx (4 x 4) at a float point, by AutoDiffXd."""
-        return value_and_jacobian(lambda s: self.derivative(s, pwm), sagittal)
+    def wheel_torque_response(self) -> tuple[float, float]:
+        """At upright and still: the accelerations (x_ddot m/s^2, pitch_ddot rad/s^2) of 1 N m
+        between the wheels and the body, on the wheels (``M^-1 c``)."""
+        _, _, response = self._free_dynamics([0.0] * 4, (0.0, 0.0), True)
+        return float(response[0]), float(response[1])
+
+    def friction_prediction(self, sagittal, pwm, step_sec: float, covariance,
+                            yaw_rate: float = 0.0, yaw_rate_sd: float = 0.0
+                            ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """f over a step for a filter: its value, A, the friction and the friction's own noise.
+
+        The Coulomb friction switches between holding the wheels and sliding them within the
+        spread of the filter's estimate (the band of `implicit_friction` is +-0.13 rad/s of the
+        wheels' rate at a 2.8 ms step, about the rate at which the balancing robot's wheels
+        turn), so f's Jacobian at the estimate says little about f across that spread. The
+        friction is linearized statistically instead (Gelb, *Applied Optimal Estimation*,
+        ch. 6): with the step's free end rate ``u`` (`implicit_friction`) Gaussian, of the
+        estimate's mean and of variance ``g P g^T`` (``g = du/dz``), the friction F(u) is a sum
+        of two clamps of ``u``, whose mean, slope (the mean of dF/du) and variance have closed
+        forms. f takes F's mean, A takes its mean slope, and what the slope does not explain,
+        ``var F - slope^2 var u``, is the step's noise: a torque held over the step, on the
+        velocities (and half a step of it on the positions). Without Coulomb friction (or with a
+        covariance of zero) this is f, its Jacobian and no noise.
+
+        The yaw rate splits the two wheels' rates (``delta`` of `implicit_friction`): where one
+        wheel is held and the other turns, the wheels' mean rate ends at ``+-delta``. The gyro
+        reads the yaw rate with noise of ``yaw_rate_sd``, which at rest is all it reads; a yaw
+        rate within two of those of zero is taken as none (``delta`` less that, soft
+        thresholding). Taken as it is, the noise alone held one wheel and let the other turn:
+        the filter's wheels crept at 2e-3 rad/s while the model's truth stood, five standard
+        deviations off. (Adding the spread of ``delta`` to the noise where a wheel is held made
+        the filter conservative against its own model and changed nothing against the 3-D
+        robot.)
+
+        Args:
+            sagittal: The estimate (x, x_dot, pitch, pitch_rate), floats.
+            pwm: The PWM (left, right).
+            step_sec: The step.
+            covariance: The estimate's covariance (4 x 4).
+            yaw_rate: The yaw rate, rad/s, as the gyro reads it.
+            yaw_rate_sd: The standard deviation of the gyro's noise in it.
+
+        Returns:
+            (f, A, the friction torque to hold over the step, the noise's covariance).
+        """
+        n = len(sagittal)
+        if self.coulomb_nm <= 0.0:
+            value, jacobian, _ = self.derivative_and_jacobian(sagittal, pwm)
+            return value, jacobian, 0.0, np.zeros((n, n))
+        unit = np.eye(n)
+        z = [AutoDiffXd(float(v), unit[i]) for i, v in enumerate(sagittal)]
+        x_ddot, pitch_ddot, response = self._free_dynamics(z, pwm, True)
+        r = self.params.wheel_radius_m
+        gain = response[0] / r - response[1]
+        end_rate = z[1] / r - z[3] + step_sec * (x_ddot / r - pitch_ddot)
+        g = end_rate.derivatives()
+        spread = float(g @ np.asarray(covariance, float) @ g)
+        h_beta = step_sec * gain.value()
+        kappa = self.half_difference_per_yaw
+        delta = max(kappa * (abs(float(yaw_rate)) - 2.0 * yaw_rate_sd), 0.0)
+        mean_f, slope, residual = friction_statistics(
+            end_rate.value(), math.sqrt(max(spread, 0.0)), delta,
+            2.0 * self.coulomb_nm * h_beta, h_beta)
+        rows = (z[1], x_ddot + response[0] * mean_f, z[3], pitch_ddot + response[1] * mean_f)
+        value = np.array([v.value() for v in rows])
+        jacobian = np.array([v.derivatives() for v in rows])
+        lever = np.array([0.0, response[0].value(), 0.0, response[1].value()])
+        jacobian += slope * np.outer(lever, g)
+        push = step_sec * np.array([0.5 * step_sec * lever[1], lever[1],
+                                    0.5 * step_sec * lever[3], lever[3]])
+        return value, jacobian, mean_f, residual * np.outer(push, push)
+
+    def implicit_friction(self, rate, free_acceleration, gain, step_sec: float,
+                          yaw_rate: float = 0.0):
+        """Both wheels' Coulomb friction over a step, as the plant's integrator makes it:
+        against each wheel's motion at the step's end, or holding it still.
+
+        The wheels' mean rate relative to the body ``w`` ends the step at
+        ``w' = w + h (alpha + beta F)`` (``alpha`` its acceleration without friction, ``beta``
+        its acceleration per N m of friction F on the wheels), each wheel at ``w' -+ delta``
+        (``delta``, the yaw's share, ``track / 2r`` times the yaw rate). Each wheel's friction is
+        ``-tau_c sign`` of its own end rate, or anything within ``+-tau_c`` that keeps it at
+        rest: ``w' - w - h alpha + h beta tau_c (sign(w' - delta) + sign(w' + delta))`` rises
+        with ``w'``, so the end rate is unique, and F follows from it. Where a wheel is held,
+        F has the slope ``-1 / (h beta)`` in the rate: the stick's damping, which the
+        Jacobian carries.
+
+        Args:
+            rate: The wheels' mean rate relative to the body, rad/s (any scalar type).
+            free_acceleration: Its derivative without friction, rad/s^2.
+            gain: Its derivative per N m of friction, rad/s^2 per N m (positive).
+            step_sec: The step.
+            yaw_rate: The yaw rate, rad/s (a float: the gyro's).
+        """
+        free_end = rate + step_sec * free_acceleration
+        slide = step_sec * gain * 2.0 * self.coulomb_nm
+        delta = abs(self.half_difference_per_yaw * float(yaw_rate))
+        v = free_end.value() if isinstance(free_end, AutoDiffXd) else free_end
+        s = slide.value() if isinstance(slide, AutoDiffXd) else slide
+        if v > delta + s:
+            end = free_end - slide  # both wheels slide forward
+        elif v >= delta:
+            end = 0.0 * free_end + delta  # the left wheel held, the right one forward
+        elif v > -delta:
+            end = free_end  # one wheel each way: their frictions cancel
+        elif v >= -delta - s:
+            end = 0.0 * free_end - delta
+        else:
+            end = free_end + slide
+        return (end - free_end) / (step_sec * gain)
+
+    def derivative_and_jacobian(self, sagittal, pwm, step_sec: float | None = None,
+                                yaw_rate: float = 0.0) -> tuple[np.ndarray, np.ndarray, float]:
+        """f and A = df/dx (4 x 4) at a float point, by AutoDiffXd, and the friction (float)
+        that f applied, found for a step of ``step_sec`` (see `derivative`)."""
+        held = []
+
+        def f(s):
+            value, friction = self.derivative_and_friction(s, pwm, step_sec, yaw_rate)
+            held.append(friction)
+            return value
+
+        value, jacobian = value_and_jacobian(f, sagittal)
+        friction = held[0]
+        return value, jacobian, float(friction.value() if isinstance(friction, AutoDiffXd)
+                                      else friction)
 
     # ------------------------------------------------------------------------------------
     # h
@@ -269,10 +439,13 @@ class EkfModel:
         return self.readings(x, pitch, pitch_rate, bias, (v_forward - v_forward_prev) / tick,
                              (v_up - v_up_prev) / tick)
 
-    def measurement_instantaneous(self, estimate, pwm) -> list:
-        """h of the seed's continuous form: the chip's acceleration now, from f."""
+    def measurement_instantaneous(self, estimate, pwm, step_sec: float | None = None,
+                                  yaw_rate: float = 0.0) -> list:
+        """h of the seed's continuous form: the chip's acceleration now, from f (its friction
+        found for a step of ``step_sec``, see `derivative`)."""
         x, x_dot, pitch, pitch_rate, bias = estimate[:5]
-        _, x_ddot, _, pitch_ddot = self.derivative((x, x_dot, pitch, pitch_rate), pwm)
+        _, x_ddot, _, pitch_ddot = self.derivative((x, x_dot, pitch, pitch_rate), pwm, step_sec,
+                                                   yaw_rate)
         a_forward, a_up = self.chip_acceleration(pitch, pitch_rate, x_ddot, pitch_ddot)
         return self.readings(x, pitch, pitch_rate, bias, a_forward, a_up)
 
@@ -289,11 +462,12 @@ class EkfModel:
         (rolling without slip, each wheel's rate relative to the body)."""
         return 0.5 * self.params.track_m / self.params.wheel_radius_m
 
-    def measurement(self, estimate, pwm, accelerometer: str) -> list:
+    def measurement(self, estimate, pwm, accelerometer: str,
+                    step_sec: float | None = None) -> list:
         """h for one of `ACCELEROMETER_MODELS`."""
         if accelerometer == "sampled":
             return self.measurement_sampled(estimate)
-        return self.measurement_instantaneous(estimate, pwm)
+        return self.measurement_instantaneous(estimate, pwm, step_sec)
 
     def pitch_from_specific_force(self, ax, ay, az) -> float:
         """The lean a chip at rest reads: the specific force along the chip's axes (any unit)
@@ -316,3 +490,47 @@ class EkfModel:
 
 def _to_autodiff(value):
     return value if isinstance(value, AutoDiffXd) else AutoDiffXd(float(value))
+
+
+def _clamp_moments(mean: float, sd: float, low: float, high: float) -> tuple[float, float, float]:
+    """For u ~ N(mean, sd^2): the mean and mean square of clamp(u, low, high), and
+    P(low < u < high) (the derivative of the mean with respect to ``mean``)."""
+    if sd <= 0.0:
+        y = min(max(mean, low), high)
+        return y, y * y, 1.0 if low < mean < high else 0.0
+    a, b = (low - mean) / sd, (high - mean) / sd
+    cdf_a, cdf_b = _normal_cdf(a), _normal_cdf(b)
+    pdf_a, pdf_b = _normal_pdf(a), _normal_pdf(b)
+    inside = cdf_b - cdf_a
+    first = low * cdf_a + high * (1.0 - cdf_b) + mean * inside + sd * (pdf_a - pdf_b)
+    second = (low * low * cdf_a + high * high * (1.0 - cdf_b)
+              + (mean * mean + sd * sd) * inside + 2.0 * mean * sd * (pdf_a - pdf_b)
+              + sd * sd * (a * pdf_a - b * pdf_b))
+    return first, second, inside
+
+
+def friction_statistics(mean: float, sd: float, delta: float, band: float, h_beta: float
+                        ) -> tuple[float, float, float]:
+    """The implicit friction F(u) of `EkfModel.implicit_friction` for a Gaussian free end rate.
+
+    ``F(u) = -(clamp(u - delta, 0, band) + clamp(u + delta, -band, 0)) / h_beta``: the two clamps
+    are non-zero on either side of ``+-delta``, so their product is zero.
+
+    Returns:
+        F's mean, its mean slope ``dE[F]/d mean`` (= E[dF/du]) and ``var F - slope^2 sd^2``, the
+        variance the slope does not explain (0 for a point).
+    """
+    m1, s1, p1 = _clamp_moments(mean - delta, sd, 0.0, band)
+    m2, s2, p2 = _clamp_moments(mean + delta, sd, -band, 0.0)
+    mean_f = -(m1 + m2) / h_beta
+    slope = -(p1 + p2) / h_beta
+    variance = (s1 - m1 * m1 + s2 - m2 * m2 - 2.0 * m1 * m2) / h_beta**2
+    return mean_f, slope, max(variance - slope * slope * sd * sd, 0.0)
+
+
+def _normal_cdf(x: float) -> float:
+    return 0.5 * math.erfc(-x / math.sqrt(2.0))
+
+
+def _normal_pdf(x: float) -> float:
+    return math.exp(-0.5 * x * x) / math.sqrt(2.0 * math.pi)

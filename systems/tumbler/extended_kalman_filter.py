@@ -158,28 +158,32 @@ class EkfConfig:
     # it made the filter sure of x to a tenth of the error it had (e^2 / P 5 to 8, README).
     # The continuous form reads them "white" (a continuous-time h has no crossings).
     encoder_model: str = "crossings"
-    # x: what f leaves out of x' = x_dot (the tyres' slip and compliance), from f's one-tick
-    # prediction error against the 3-D simulation like x_dot's below.
-    # (The first version's 8e-8 was the white model's allowance for the counts' sign errors:
-    # guessed from the predicted turn, wrong 0.54 times per wheel and second when it was
-    # measured, now about 0.01; see the README.)
-    q_x_m2_per_s: float = 7.2e-12
+    # What f leaves out, from its one-tick prediction error against the 3-D simulation, started
+    # from the true state (`botlab study ekf-noise`, 16 seeded 3 s runs of the kit's robot):
+    # 99.998 % of the velocities' error lies along the direction in which a torque between the
+    # wheels and the body moves them (`EkfModel.wheel_torque_response`; the errors of x_dot and
+    # pitch_rate correlate at -0.996), so Q is that torque's density times the direction, plus
+    # what is left of each state's error per tick (var / T). The torque's error oscillates at
+    # about 35 Hz (the tyres' compliance against the rotors' inertia, which the rigid planar f
+    # has not got): lag-1 correlation +0.4, then negative. Its per-tick density is taken as it
+    # is; the gyro's innovation shows what white noise cannot (README).
+    q_wheel_torque_nm2_s: float = 8.3e-11
+    # x: what is left of x' = x_dot (the first version's 8e-8 was the white encoder model's
+    # allowance for the counts' sign errors, guessed from the predicted turn; see the README).
+    q_x_m2_per_s: float = 9.5e-12
     # The wheels' half difference, (right - left) / 2: it turns with the yaw rate the gyro's gz
     # reads, track / (2 r) per rad/s, integrated by the trapezoid rule over each tick. Its
     # density is gz's white noise carried through that, (track / 2 r)^2 sigma_gz^2 T
     # (0.08 deg/s per sample: 5.5e-8 rad^2/s), plus what the gyro does not see (the tyres'
     # slip in a turn), from the one-tick error against the 3-D simulation.
     q_wheel_half_difference_rad2_per_s: float = 5.5e-8
-    # x_dot, pitch and pitch_rate: what f leaves out (the tyres' compliance, the chassis's roll
-    # and yaw, the held battery sag, the PWM's timing inside a tick). From f's one-tick
-    # prediction error against the 3-D simulation, started from the true state over 16 seeded
-    # 3 s runs: per tick 1.26e-5 m/s, 7.4e-6 rad and 5.0e-4 rad/s, so var / T = 3.2e-8, 1.1e-8
-    # and 5.0e-5. (The errors are correlated from tick to tick, lag-1 about 0.4; inflating the
-    # densities for it, by (1 + rho) / (1 - rho) = 2.4, made x_dot's and pitch_rate's NEES 0.6
-    # and 0.7, so they are left as measured.)
-    q_x_dot_m2_per_s3: float = 3.2e-8
-    q_pitch_rad2_per_s: float = 1.1e-8
-    q_pitch_rate_rad2_per_s3: float = 5e-5
+    # x_dot, pitch and pitch_rate: what is left beside the torque (the chassis's roll and yaw,
+    # the held battery sag, the PWM's timing inside a tick). (The first version took each
+    # state's whole error, diagonal: 3.2e-8, 1.1e-8 and 5e-5, measured on the datasheet motor
+    # with a frictionless f.)
+    q_x_dot_m2_per_s3: float = 1.2e-9
+    q_pitch_rad2_per_s: float = 9.9e-9
+    q_pitch_rate_rad2_per_s3: float = 1e-12
     # Gyro bias: the datasheet's zero-rate output varies by +/-20 deg/s over -40..85 C
     # (0.16 deg/s per K). A random walk of 2e-9 (rad/s)^2/s drifts by 0.02 deg/s in a minute
     # (a chip warming by 0.1 K); the simulated chip does not drift, and the datasheet's 1 K a
@@ -189,9 +193,10 @@ class EkfConfig:
     # consistent at rest but 18 deg wrong through a 2 N push). When a sample's NIS exceeds the
     # chi-square bound of this probability (for the Gaussian measurements: 4 with white
     # encoders, 18.47; 3 with crossing encoders, 16.27), the update takes the prior propagated
-    # with x_dot's and pitch_rate's densities times disturbance_q_scale instead. The scale is
-    # tuned: the smallest that keeps a 2 N push's pitch error near its floor (README). The
-    # continuous form has no sample to test and always uses the scaled Q.
+    # with Q plus x_dot's and pitch_rate's own variances in Q (the torque's share with the
+    # rest) times disturbance_q_scale - 1 instead. The scale is tuned: the smallest that keeps
+    # a 2 N push's pitch error near its floor (README). The continuous form has no sample to
+    # test and always uses the scaled Q.
     disturbance_nis_probability: float = 0.999
     disturbance_q_scale: float = 1000.0
     # Tuning factors on the derived measurement variances (ay and az, gx, encoders).
@@ -238,7 +243,7 @@ class EkfConfig:
                                   f"got {value!r}")
         for name in ("q_x_m2_per_s", "q_x_dot_m2_per_s3", "q_pitch_rate_rad2_per_s3",
                      "q_pitch_rad2_per_s", "q_gyro_bias_rad2_per_s3",
-                     "q_wheel_half_difference_rad2_per_s"):
+                     "q_wheel_half_difference_rad2_per_s", "q_wheel_torque_nm2_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ConfigError(f"{field_path(path, name)}: Q must be positive definite, so "
@@ -321,8 +326,14 @@ def measurement_noise(imu: Mpu6050Config, encoder: EncoderConfig, config: EkfCon
                     config.gyro_r_scale * gyro, config.encoder_r_scale * edge**2 / 24.0])
 
 
-def process_noise(config: EkfConfig) -> np.ndarray:
-    """Q, the spectral density of d (8 x 8; the clone's rows and columns zero)."""
+def process_noise(config: EkfConfig, torque_response=(0.0, 0.0)) -> np.ndarray:
+    """Q, the spectral density of d (8 x 8; the clone's rows and columns zero).
+
+    Args:
+        config: The densities (or a whole matrix).
+        torque_response: The (x_ddot, pitch_ddot) of 1 N m between the wheels and the body
+            (`EkfModel.wheel_torque_response`): the direction of the wheel torque's density.
+    """
     Q = np.zeros((N_STATES, N_STATES))
     n = len(PHYSICAL_STATES)
     if config.process_noise_matrix:
@@ -332,6 +343,8 @@ def process_noise(config: EkfConfig) -> np.ndarray:
         Q[:n, :n] = np.diag([config.q_x_m2_per_s, config.q_x_dot_m2_per_s3,
                              config.q_pitch_rad2_per_s, config.q_pitch_rate_rad2_per_s3,
                              config.q_gyro_bias_rad2_per_s3])
+        direction = np.array([0.0, torque_response[0], 0.0, torque_response[1]])
+        Q[:SAGITTAL, :SAGITTAL] += config.q_wheel_torque_nm2_s * np.outer(direction, direction)
     Q[HALF_DIFFERENCE, HALF_DIFFERENCE] = config.q_wheel_half_difference_rad2_per_s
     return Q
 
@@ -342,12 +355,14 @@ def gaussian_measurements(config: EkfConfig) -> int:
     return N_GAUSSIAN_IMU if reads_crossings(config) else N_MEASUREMENTS
 
 
-def ekf_noise(imu: Mpu6050Config, encoder: EncoderConfig, config: EkfConfig) -> EkfNoise:
-    """Q and R for a chip, its encoders and the filter's settings."""
+def ekf_noise(imu: Mpu6050Config, encoder: EncoderConfig, config: EkfConfig,
+              torque_response=(0.0, 0.0)) -> EkfNoise:
+    """Q and R for a chip, its encoders and the filter's settings (``torque_response``: see
+    `process_noise`)."""
     # scipy.special costs a quarter of a second to import: only a filter being built pays it.
     from scipy.special import chdtri
 
-    Q = process_noise(config)
+    Q = process_noise(config, torque_response)
     Q_disturbance = Q.copy()
     for name in ("x_dot_m_s", "pitch_rate_rad_s"):
         i = ESTIMATED_STATES.index(name)
@@ -496,7 +511,8 @@ def signed_counts(model: EkfModel, estimate, counts, pulses, gz_raw: float, pwm,
     """
     r = model.params.wheel_radius_m
     yaw_rate = model.yaw_gyro_sign * gz_raw / model.gyro_lsb_per_rad_s
-    _, x_ddot, _, pitch_ddot = model.derivative(list(estimate[:SAGITTAL]), pwm)
+    _, x_ddot, _, pitch_ddot = model.derivative(list(estimate[:SAGITTAL]), pwm, tick_sec,
+                                                yaw_rate)
     rate = estimate[1] / r - estimate[3]
     mean_turn = rate + 0.5 * tick_sec * (x_ddot / r - pitch_ddot)
     yaw_turn = yaw_rate * 0.5 * model.params.track_m / r
@@ -511,29 +527,37 @@ def _intervals(timing: FirmwareTiming, pwm_before, pwm_after):
             (timing.tick_period_sec - timing.latency_sec, tuple(pwm_after)))
 
 
-def rk4_sagittal_step(model: EkfModel, sagittal, pwm, dt: float, k1=None) -> list:
-    """One RK4 step of f for the sagittal states (any scalar type)."""
+def rk4_sagittal_step(model: EkfModel, sagittal, pwm, dt: float, k1=None, friction=None,
+                      yaw_rate: float = 0.0) -> list:
+    """One RK4 step of f for the sagittal states (any scalar type).
+
+    The motors' Coulomb friction (if the model has it) is found for the step at its start
+    (`EkfModel.implicit_friction`, as the plant's implicit integrator makes it) and held over
+    the step's stages; pass ``k1`` and ``friction`` together to reuse them.
+    """
     def add(base, slope, scale):
         return [b + scale * s for b, s in zip(base, slope, strict=True)]
 
-    k1 = model.derivative(sagittal, pwm) if k1 is None else k1
-    k2 = model.derivative(add(sagittal, k1, 0.5 * dt), pwm)
-    k3 = model.derivative(add(sagittal, k2, 0.5 * dt), pwm)
-    k4 = model.derivative(add(sagittal, k3, dt), pwm)
+    if k1 is None:
+        k1, friction = model.derivative_and_friction(sagittal, pwm, dt, yaw_rate)
+    k2 = model.derivative(add(sagittal, k1, 0.5 * dt), pwm, friction=friction)
+    k3 = model.derivative(add(sagittal, k2, 0.5 * dt), pwm, friction=friction)
+    k4 = model.derivative(add(sagittal, k3, dt), pwm, friction=friction)
     return [s + dt / 6.0 * (a + 2.0 * b + 2.0 * c + d)
             for s, a, b, c, d in zip(sagittal, k1, k2, k3, k4, strict=True)]
 
 
 def predict_estimate(model: EkfModel, timing: FirmwareTiming, estimate, pwm_before, pwm_after,
-                     steps: int) -> list:
+                     steps: int, yaw_rate: float = 0.0) -> list:
     """The estimate carried from one sample to the next by f alone (any scalar type).
 
-    The bias and the clone do not change between samples.
+    The bias, the clone and the half difference do not change here.
     """
     sagittal = list(estimate[:SAGITTAL])
     for length, pwm in _intervals(timing, pwm_before, pwm_after):
         for _ in range(steps):
-            sagittal = rk4_sagittal_step(model, sagittal, pwm, length / steps)
+            sagittal = rk4_sagittal_step(model, sagittal, pwm, length / steps,
+                                         yaw_rate=yaw_rate)
     return sagittal + list(estimate[SAGITTAL:])
 
 
@@ -557,15 +581,26 @@ def _riccati_rk4(P: np.ndarray, A: np.ndarray, Q: np.ndarray, dt: float) -> np.n
 
 
 def _predict_step(model: EkfModel, estimate: np.ndarray, covariances: list, pwm, dt: float,
-                  densities: list) -> tuple[np.ndarray, list]:
+                  densities: list, yaw_rate: float = 0.0, yaw_rate_sd: float = 0.0
+                  ) -> tuple[np.ndarray, list]:
     """One step of the model's flow: f by RK4, the Riccati ODE without the measurement term
-    (for each covariance with its own Q, on the same A)."""
+    (for each covariance with its own Q, on the same A). A is f's Jacobian at the step's
+    start; the motors' Coulomb friction is linearized statistically over the first
+    covariance's spread, and what that leaves is added as the step's noise
+    (`EkfModel.friction_prediction`)."""
     sagittal = estimate[:SAGITTAL].tolist()
-    k1, A4 = model.derivative_and_jacobian(sagittal, pwm)
-    new = np.array(rk4_sagittal_step(model, sagittal, pwm, dt, k1=k1.tolist()) + estimate[
-        SAGITTAL:].tolist())
+    # The spread of the step's end rate: the estimate's, and the step's own process noise,
+    # which the friction meets within the step as it meets any other force.
+    spread = (covariances[0] + densities[0] * dt)[:SAGITTAL, :SAGITTAL]
+    k1, A4, friction, friction_noise = model.friction_prediction(sagittal, pwm, dt, spread,
+                                                                 yaw_rate, yaw_rate_sd)
+    new = np.array(rk4_sagittal_step(model, sagittal, pwm, dt, k1=k1.tolist(),
+                                     friction=friction) + estimate[SAGITTAL:].tolist())
     A = _full_jacobian(A4)
-    return new, [_riccati_rk4(P, A, Q, dt) for P, Q in zip(covariances, densities, strict=True)]
+    moved = [_riccati_rk4(P, A, Q, dt) for P, Q in zip(covariances, densities, strict=True)]
+    for P in moved:
+        P[:SAGITTAL, :SAGITTAL] += friction_noise
+    return new, moved
 
 
 def _joseph(P: np.ndarray, K: np.ndarray, C: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -656,17 +691,21 @@ def ekf_step(model: EkfModel, config: EkfConfig, noise: EkfNoise, timing: Firmwa
     started = view.started > 0.5
     bias_z = view.gyro_z_bias_lsb
     gz_lsb = bias_z if gz_lsb is None else float(gz_lsb)
+    # The yaw rate over [t_{k-1}, t_k] by the trapezoid rule: it turns the half difference and
+    # splits the wheels' rates for their friction.
+    yaw_rate = (model.yaw_gyro_sign * (0.5 * (view.gz_last_lsb + gz_lsb) - bias_z)
+                / model.gyro_lsb_per_rad_s)
+    # Its noise: the mean of two samples of the chip's gyro noise (R's gx entry, the same chip).
+    yaw_rate_sd = math.sqrt(0.5 * noise.R[2, 2]) / model.gyro_lsb_per_rad_s
     if started:
-        # The half difference over [t_{k-1}, t_k]: the yaw rate by the trapezoid rule.
-        yaw_rate = (model.yaw_gyro_sign * (0.5 * (view.gz_last_lsb + gz_lsb) - bias_z)
-                    / model.gyro_lsb_per_rad_s)
         estimate[HALF_DIFFERENCE] += (timing.tick_period_sec * model.half_difference_per_yaw
                                       * yaw_rate)
     disturbed = 0.0
     crossings = (math.nan,) * 4
     if config.form == "continuous":
         estimate, P, innovation = _continuous_interval(model, config, noise, timing, estimate,
-                                                       P, pwm_before, pwm, y, started)
+                                                       P, pwm_before, pwm, y, started, yaw_rate,
+                                                       yaw_rate_sd)
         variance = np.full(N_MEASUREMENTS, math.nan)
         nis = math.nan
     else:
@@ -677,7 +716,8 @@ def ekf_step(model: EkfModel, config: EkfConfig, noise: EkfNoise, timing: Firmwa
                 for _ in range(config.prediction_steps):
                     estimate, covariances = _predict_step(
                         model, estimate, covariances, interval_pwm,
-                        length / config.prediction_steps, [noise.Q, noise.Q_disturbance])
+                        length / config.prediction_steps, [noise.Q, noise.Q_disturbance],
+                        yaw_rate, yaw_rate_sd)
         predicted, C = value_and_jacobian(model.measurement_sampled, estimate)
         crossings_model = reads_crossings(config)
         if crossings_model:
@@ -828,7 +868,8 @@ def truncated_normal(mean: float, sd: float, low: float, high: float
 
 
 def _continuous_interval(model: EkfModel, config: EkfConfig, noise: EkfNoise,
-                         timing: FirmwareTiming, estimate, P, pwm_before, pwm, y, started):
+                         timing: FirmwareTiming, estimate, P, pwm_before, pwm, y, started,
+                         yaw_rate: float = 0.0, yaw_rate_sd: float = 0.0):
     """The seed's observer and Riccati ODEs over ``[t_{k-1}, t_k]`` with ``y`` held.
 
     Returns the estimate and covariance at ``t_k`` and the residual ``y - h(x_hat(t_k))``.
@@ -840,16 +881,18 @@ def _continuous_interval(model: EkfModel, config: EkfConfig, noise: EkfNoise,
             for _ in range(config.continuous_substeps):
                 # No sample to test, so the disturbance's Q throughout (see EkfConfig).
                 estimate, (P,) = _predict_step(model, estimate, [P], interval_pwm, dt,
-                                               [noise.Q_disturbance])
+                                               [noise.Q_disturbance], yaw_rate, yaw_rate_sd)
                 # The measurement term's flow over dt, exact for h linearized here.
                 predicted, C = value_and_jacobian(
-                    lambda e, u=interval_pwm: model.measurement_instantaneous(e, u), estimate)
+                    lambda e, u=interval_pwm, h=dt: model.measurement_instantaneous(
+                        e, u, h, yaw_rate), estimate)
                 R_dt = R_c / dt
                 S = C @ P @ C.T + R_dt
                 K = np.linalg.solve(S, C @ P).T
                 estimate = estimate + K @ (y - predicted)
                 P = _joseph(P, K, C, R_dt)
-    residual = y - np.array(model.measurement_instantaneous(estimate, pwm))
+    residual = y - np.array(model.measurement_instantaneous(
+        estimate, pwm, timing.tick_period_sec - timing.latency_sec, yaw_rate))
     return estimate, P, residual
 
 

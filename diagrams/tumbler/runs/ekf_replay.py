@@ -111,13 +111,14 @@ def aligned(table: dict, config: TumblerConfig, states: np.ndarray | None = None
                             innovation=states[1:, view])
 
 
-def ekf_for(config: TumblerConfig, ekf: EkfConfig | None = None):
-    """The model and noise a run's EKF was built with (``ekf`` replaces ``config.ekf``)."""
+def ekf_for(config: TumblerConfig, ekf: EkfConfig | None = None, coulomb: bool = True):
+    """The model and noise a run's EKF was built with (``ekf`` replaces ``config.ekf``;
+    ``coulomb=False`` leaves the motors' Coulomb friction out of f, as a linearization does)."""
     ekf = ekf or config.ekf
     params = sagittal_parameters(config.plant, config.drive_train)
     model = EkfModel(params, config.drive_train, config.imu, config.encoder,
-                     config.timing.tick_period_sec)
-    return model, ekf, ekf_noise(config.imu, config.encoder, ekf)
+                     config.timing.tick_period_sec, coulomb=coulomb)
+    return model, ekf, ekf_noise(config.imu, config.encoder, ekf, model.wheel_torque_response())
 
 
 def replay_ekf(table: dict, config: TumblerConfig, ekf: EkfConfig | None = None,

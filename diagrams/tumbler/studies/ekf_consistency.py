@@ -204,7 +204,8 @@ def model_truth_figures(config: TumblerConfig, seed: int, duration_sec: float,
 
     edges_before = wheel_edges(truth)
     v_prev = model.chip_velocity(truth[1], truth[2], truth[3])
-    density = np.diag(noise.Q)[:N_PHYSICAL]
+    # Q's square root: its wheel torque makes it a full matrix.
+    density_root = np.linalg.cholesky(noise.Q[:N_PHYSICAL, :N_PHYSICAL])
     gains = config.gains
     pwm_now = (0.0, 0.0)
     ticks = int(round(duration_sec / timing.tick_period_sec))
@@ -235,14 +236,16 @@ def model_truth_figures(config: TumblerConfig, seed: int, duration_sec: float,
         u = max(-gains.pwm_limit, min(gains.pwm_limit, u))
         pwm_before, pwm_now = pwm_now, (u, u)
         v_prev = v_now
-        # The truth to t_{k+1}: the old PWM until the write, then the new one.
+        # The truth to t_{k+1}: the old PWM until the write, then the new one. The noise of
+        # each step goes in before the step, so that the motors' friction (f's, found for the
+        # step) takes up what it can of it, as it takes up any force on a held wheel.
         for length, pwm in ((timing.latency_sec, pwm_before),
                             (timing.tick_period_sec - timing.latency_sec, pwm_now)):
             dt = length / substeps
             for _ in range(substeps):
+                truth = truth + math.sqrt(dt) * density_root @ rng.standard_normal(N_PHYSICAL)
                 sagittal = rk4_sagittal_step(model, truth[:4].tolist(), pwm, dt)
                 truth = np.array(sagittal + [truth[4]])
-                truth = truth + np.sqrt(density * dt) * rng.standard_normal(N_PHYSICAL)
     error, covariance, nis, innovation, variance, crossing = (
         np.array(column) for column in zip(*rows[skip_ticks:], strict=True))
     return _figures(error, covariance, nis, innovation, variance, crossing,

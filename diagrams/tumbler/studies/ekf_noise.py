@@ -12,7 +12,12 @@ datasheet are measured here, on N seeded runs of the 3-D robot balancing from a 
   the next tick with the PWM the motors had (the last tick's until the write, then this
   tick's), and the truth there is compared. A white density ``q`` grows a state's variance by
   ``q T`` per tick, so ``q = var / T``; the lag-1 correlation of the errors says how far from
-  white they are.
+  white they are. The velocities' errors lie almost wholly along one direction, the one in
+  which a torque between the wheels and the body moves them (``b``,
+  `botlab.systems.tumbler.ekf_model.EkfModel.wheel_torque_response`): each tick's error is
+  split into its least-squares part along ``b`` (a torque's integral over the tick, ``s``, so
+  the torque's density is ``var s / T``) and the rest, whose per-state ``var / T`` are the
+  diagonal beside it.
 - **The wheels' half difference**: its one-tick change less what the gyro's gz says (the yaw
   rate by the trapezoid rule, less the z bias of the alignment), as a density over a tick and
   over blocks of 8 ticks (the trapezoid shares each sample between two ticks, which halves the
@@ -59,13 +64,15 @@ def noise_run(item: dict, common: dict) -> dict:
     tick = config.timing.tick_period_sec
     skip = common["skip_ticks"]
     left, right = table["pwm_left"], table["pwm_right"]
+    # The true yaw rate over each tick (it splits the wheels' rates for their friction).
+    yaw_true = np.diff(np.radians(table["yaw_deg"])) / tick
     errors = []
     for k in range(skip, len(truth) - 2):
         start = list(truth[k][:4]) + [0.0] * 4
         # Over [t_k, t_k+1]: the PWM of row k (written at tick k - 1) until the write, then
         # row k + 1's (written at tick k).
         moved = predict_estimate(model, config.timing, start, (left[k], right[k]),
-                                 (left[k + 1], right[k + 1]), 1)
+                                 (left[k + 1], right[k + 1]), 1, yaw_rate=float(yaw_true[k]))
         errors.append((np.array(moved[:4]) - truth[k + 1][:4]).tolist())
     half = half_difference_truth(table, config)
     gz = table["gz"]
@@ -94,6 +101,11 @@ class NoiseReport:
     one_tick_mean: dict
     one_tick_lag1: dict
     density_per_tick: dict
+    # The wheel torque: its density (N^2 m^2 s), the share of the velocities' error variance
+    # along its direction, and what is left of each state's error (var / T).
+    wheel_torque_density: float
+    wheel_torque_share: float
+    residual_density: dict
     # The half difference's error beyond the gyro: per tick, and over blocks of BLOCK_TICKS.
     half_difference_density_per_tick: float
     half_difference_density_per_block: float
@@ -121,6 +133,11 @@ def summarize_noise(results: list[dict], config: TumblerConfig) -> NoiseReport:
         -1, BLOCK_TICKS).sum(axis=1) for h in half])
     model, _, noise = ekf_for(config)
     gz_variance = noise.R[2, 2] / model.gyro_lsb_per_rad_s**2
+    response = model.wheel_torque_response()
+    direction = np.array([0.0, response[0], 0.0, response[1]])
+    along = stacked @ direction / (direction @ direction)
+    rest = stacked - np.outer(along, direction)
+    velocity = stacked[:, [1, 3]].var(axis=0).sum()
     seconds = sum(r["seconds"] for r in results)
     sign_errors = sum(r["sign_errors"] for r in results)
     return NoiseReport(
@@ -131,6 +148,9 @@ def summarize_noise(results: list[dict], config: TumblerConfig) -> NoiseReport:
                        for i, n in enumerate(SAGITTAL_NAMES)},
         density_per_tick={n: float(stacked[:, i].var() / tick)
                           for i, n in enumerate(SAGITTAL_NAMES)},
+        wheel_torque_density=float(along.var() / tick),
+        wheel_torque_share=float(1.0 - rest[:, [1, 3]].var(axis=0).sum() / velocity),
+        residual_density={n: float(rest[:, i].var() / tick) for i, n in enumerate(SAGITTAL_NAMES)},
         half_difference_density_per_tick=float(np.concatenate(half).var() / tick),
         half_difference_density_per_block=float(blocks.var() / (BLOCK_TICKS * tick)),
         half_difference_lag1=_lag1([h - h.mean() for h in half]),
@@ -194,12 +214,16 @@ def format_noise(report: NoiseReport) -> str:
     lines = [f"f's one-tick error against the 3-D simulation: {report.runs} runs, "
              f"{report.ticks} ticks",
              f"  {'state':<18} {'std per tick':>13} {'mean':>11} {'lag 1':>7} "
-             f"{'density var/T':>14}"]
+             f"{'density var/T':>14} {'beside torque':>14}"]
     for name in SAGITTAL_NAMES:
         lines.append(f"  {name:<18} {report.one_tick_std[name]:13.3g} "
                      f"{report.one_tick_mean[name]:11.2g} {report.one_tick_lag1[name]:+7.2f} "
-                     f"{report.density_per_tick[name]:14.3g}")
-    lines += [f"  wheels' half difference beyond gz: {report.half_difference_density_per_tick:.3g}"
+                     f"{report.density_per_tick[name]:14.3g} "
+                     f"{report.residual_density[name]:14.3g}")
+    lines += [f"  a torque between wheels and body: density {report.wheel_torque_density:.3g} "
+              f"N^2 m^2 s, {100 * report.wheel_torque_share:.3f} % of the velocities' error "
+              f"variance along its direction",
+              f"  wheels' half difference beyond gz: {report.half_difference_density_per_tick:.3g}"
               f" per tick, {report.half_difference_density_per_block:.3g} over "
               f"{BLOCK_TICKS}-tick blocks (lag 1 {report.half_difference_lag1:+.2f}); the gz "
               f"noise alone: {report.half_difference_density_from_gz:.3g} rad^2/s",

@@ -25,8 +25,12 @@ the true x (``ekf_x_error_m``) and the counts as their difference from the EKF's
 in x are positions nothing depends on, and both drop out as x drops out of the firmware's map
 (each would be an eigenvalue 1 that says nothing about stability). The yaw loop is the
 firmware's (gz, converted as ``-gz / 131``). What is linearized away is as for the firmware's
-map (quantization, the encoders' signs, the saturations), plus the EKF's disturbance test,
-which does not trip at upright.
+map (quantization, the encoders' signs, the saturations, the motors' Coulomb friction, which
+`botlab analyze` leaves out too: at upright and still the wheels would be held, and the loop
+through them cut), plus the EKF's disturbance test, which does not trip at upright. The encoders
+are read as the white model reads them (the crossings' update is a quantizer's; linearized, it
+is additive quantization noise), and the wheels' half difference, which nothing in the pitch
+loop sees, is left out.
 """
 
 import math
@@ -85,7 +89,9 @@ def ekf_loop(config: TumblerConfig | None = None) -> EkfLoop:
     """The plant sampled at the firmware's tick and the EKF at upright, for ``config``."""
     config = config or TumblerConfig()
     loop = firmware_loop(config)
-    model, ekf, noise = ekf_for(config)
+    # Without the motors' Coulomb friction, as the firmware's lifted map has none: linearized at
+    # rest, a held wheel would be stuck (see the module docstring).
+    model, ekf, noise = ekf_for(config, coulomb=False)
     steady = steady_state_gain(model, ekf, noise, config.timing)
     return EkfLoop(loop, model, steady, ekf.prediction_steps)
 
