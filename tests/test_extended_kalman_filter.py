@@ -22,7 +22,10 @@ from botlab.diagrams.tumbler.studies.ekf_consistency import (
     chi2_band,
     chi2_quantile,
 )
-from botlab.diagrams.tumbler.studies.ekf_stability import analyze_tumbler_ekf
+from botlab.diagrams.tumbler.studies.ekf_stability import (
+    analyze_tumbler_ekf,
+    ekf_decay_cross_check,
+)
 from botlab.diagrams.tumbler.wiring import build_tumbler
 from botlab.systems.config import ConfigError
 from botlab.systems.tumbler.config import TumblerConfig, load_tumbler_config, without_sensor_errors
@@ -241,6 +244,17 @@ def test_the_loop_on_the_ekf_is_stable_with_margins():
     assert 45.0 < margins.phase_margin_deg < 60.0
     # The sweep and the exact lifted scan agree.
     assert margins.lifted_gain_margin_db == pytest.approx(margins.gain_margin_db, abs=0.2)
+
+
+def test_the_slowest_mode_with_the_ekf_is_the_3d_robots():
+    # The lifted map with the EKF (no Coulomb friction in it) has a real slowest mode of 3.0 s:
+    # an estimate error the speed loop's integral works off. Started along it, the 3-D kit
+    # robot's EKF bias error decays at -0.375 1/s against the map's -0.333 (13 %; 7 % on the
+    # datasheet motor, which has no friction), without a sign change, the robot within 1.5 deg.
+    check = ekf_decay_cross_check(CONFIG, duration_sec=10.5)
+    assert check.predicted_time_constant_s == pytest.approx(3.0, abs=0.2)
+    assert check.relative_error < 0.15
+    assert check.largest_pitch_deg < 2.0 and check.largest_pwm < 100
 
 
 def test_chi_square_quantiles():

@@ -984,6 +984,20 @@ class ExtendedKalmanFilter(LeafSystem):
         discrete_state.set_value(self._state_index, self._posterior.Eval(context))
 
 
+def with_estimate(model: EkfModel, state: np.ndarray, estimate) -> np.ndarray:
+    """A filter state with its estimate replaced (the clone made to match it, the covariance's
+    clone rows with it)."""
+    state = np.array(state, dtype=float)
+    new, P = _reset_clone(model, np.array(estimate, dtype=float), covariance_of(state))
+    view = EkfFilterState(state)
+    for name, value in zip(ESTIMATED_STATES, new, strict=True):
+        setattr(view, name, float(value))
+    covariance = 0.5 * (P + P.T)[_UPPER]
+    for name, value in zip(COVARIANCE_FIELDS, covariance, strict=True):
+        setattr(view, name, float(value))
+    return state
+
+
 def set_ekf_state(ekf: ExtendedKalmanFilter, root_context: Context, state: np.ndarray) -> None:
     """Puts a filter state (e.g. `aligned_ekf_state`) into a diagram's context."""
     ekf.GetMyMutableContextFromRoot(root_context).SetDiscreteState(np.asarray(state, float))

@@ -34,6 +34,7 @@ loop sees, is left out.
 """
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
@@ -53,12 +54,14 @@ from botlab.diagrams.tumbler.studies.stability import (
     modes,
     pitch_loop_margins,
 )
-from botlab.systems.tumbler.config import TumblerConfig
-from botlab.systems.tumbler.ekf_model import EkfModel
+from botlab.systems.tumbler.config import TumblerConfig, without_sensor_errors
+from botlab.systems.tumbler.ekf_model import ESTIMATED_STATES, EkfModel
 from botlab.systems.tumbler.extended_kalman_filter import (
     SteadyState,
     fixed_gain_step,
+    set_ekf_state,
     steady_state_gain,
+    with_estimate,
 )
 from botlab.systems.tumbler.firmware.balance_cascade import CascadeGains, CascadeState, cascade_tick
 
@@ -197,3 +200,119 @@ def analyze_tumbler_ekf(config: TumblerConfig | None = None) -> StabilityReport:
                            lifted=lifted, modes=modes(lifted),
                            margins=pitch_loop_margins(lifted))
 
+
+
+# --------------------------------------------------------------------------------------------
+# The slowest mode, measured on the 3-D robot.
+
+# The EKF's errors the experiment starts from: the pitch's, and what nulls the next mode.
+_ERROR_STATES = ("ekf_pitch_rad", "ekf_gyro_bias_rad_s", "ekf_x_dot_m_s")
+
+
+@dataclass
+class EkfDecayCrossCheck:
+    """The lifted map's slowest mode with the EKF against the 3-D robot's decay."""
+
+    predicted_rate_per_s: float
+    predicted_time_constant_s: float
+    measured_rate_per_s: float
+    # The EKF's start errors (pitch rad, gyro bias rad/s, x_dot m/s).
+    start_errors: tuple
+    # The gyro bias's estimate error at each whole second, rad/s.
+    times_s: list
+    bias_error_rad_s: list
+    window_s: tuple
+    largest_pitch_deg: float
+    largest_pwm: float
+
+    @property
+    def relative_error(self) -> float:
+        """|measured / predicted - 1| of the decay rate."""
+        return abs(self.measured_rate_per_s / self.predicted_rate_per_s - 1.0)
+
+
+def slowest_mode_start(lifted: LiftedModel, pitch_error_rad: float) -> tuple:
+    """The EKF's start errors that excite the slowest sagittal mode alone, to first order.
+
+    The slowest mode with the EKF in the loop is real: an error in the EKF's estimate that the
+    loop works off with the speed loop's integral (its eigenvector is mostly
+    ``speed_integral``); the next ones are a slow swing. A pitch error excites both; the bias
+    and x_dot errors that go with it are chosen so that the swing's participation (its left
+    eigenvector's product with the start) is zero, so the response is the slowest mode and the
+    fast ones, which are gone in a second.
+
+    Returns:
+        (pitch error rad, gyro bias error rad/s, x_dot error m/s).
+    """
+    index = lifted.channel_indices("sagittal")
+    names = [lifted.state_names[i] for i in index]
+    values, vectors = np.linalg.eig(lifted.channel_map("sagittal"))
+    left = np.linalg.inv(vectors)
+    order = np.argsort(-np.abs(values))
+    if abs(values[order[0]].imag) > 1e-9:
+        raise ValueError("the slowest mode with the EKF is not real; this check needs one")
+    # The next mode: a pair (both of its rows) or a real one.
+    nulled = [order[1]] + ([order[2]] if abs(values[order[1]].imag) > 1e-9 else [])
+    columns = [names.index(name) for name in _ERROR_STATES]
+    rows = []
+    for mode in nulled:
+        rows += [left[mode, columns].real, left[mode, columns].imag]
+    rows = np.array(rows)
+    # The pitch error is given; the other two null the next mode (least squares for a pair).
+    others = np.linalg.lstsq(rows[:, 1:], -rows[:, 0] * pitch_error_rad, rcond=None)[0]
+    return (pitch_error_rad, float(others[0]), float(others[1]))
+
+
+def ekf_decay_cross_check(config: TumblerConfig | None = None, pitch_error_rad: float = 0.02,
+                          duration_sec: float = 12.0, window_s: tuple = (2.0, 10.0)
+                          ) -> EkfDecayCrossCheck:
+    """Starts the EKF with an error along the slowest mode and measures how fast it goes.
+
+    The experiment: the robot stands still on an ideal chip (`without_sensor_errors`) with the
+    cascade on the EKF, which starts with the errors of `slowest_mode_start` (a pitch error
+    and the bias and x_dot errors that leave the next mode out). The gyro bias's estimate error
+    is a continuous state of the mode (no encoder count in it), so its decay over ``window_s``
+    (after the fast modes, before the encoders' whole counts matter) is the mode's: fitted as
+    ``log |error|`` against time, it is compared with the mode's ``ln |z| / 40 ms``.
+
+    Args:
+        config: The robot (its sensors are made ideal); default the kit's.
+        pitch_error_rad: The EKF's start error in pitch (the others follow from it).
+        duration_sec: Simulated time.
+        window_s: Where the decay is fitted.
+    """
+    from botlab.diagrams.tumbler.runs.balance import prepare_tumbler, tick_table
+
+    config = without_sensor_errors(config or TumblerConfig())
+    lifted = ekf_lifted_model(config)
+    slowest = next(mode for mode in modes(lifted) if mode.channel == "sagittal")
+    errors = slowest_mode_start(lifted, pitch_error_rad)
+    run = prepare_tumbler(config, tilt_deg=0.0, estimator="ekf")
+    context = run.simulator.get_mutable_context()
+    ekf = run.handles.ekf
+    state = ekf.GetMyContextFromRoot(context).get_discrete_state_vector().CopyToVector()
+    estimate = state[:len(ESTIMATED_STATES)].copy()
+    for name, error in zip(("pitch_rad", "gyro_bias_rad_s", "x_dot_m_s"), errors, strict=True):
+        estimate[ESTIMATED_STATES.index(name)] += error
+    set_ekf_state(ekf, context, with_estimate(ekf.model, state, estimate))
+    t = 0.0
+    while t < duration_sec:
+        t = min(duration_sec, t + 1.0)
+        run.simulator.AdvanceTo(t)
+    table = tick_table(run.handles, context)
+    # Row k + 1 holds the estimate of tick k (see botlab.diagrams.tumbler.runs.ekf_replay).
+    times = table["t"][:-1]
+    bias_error = (table["ekf_gyro_bias_rad_s"][1:]
+                  - math.radians(config.imu.gyro_offset_dps[0]))
+    inside = (times >= window_s[0]) & (times <= window_s[1])
+    if np.any(np.diff(np.sign(bias_error[inside])) != 0):
+        raise ValueError("the bias error changed sign in the fit's window: not a real mode")
+    rate = float(np.polyfit(times[inside], np.log(np.abs(bias_error[inside])), 1)[0])
+    whole = [i for i in range(len(times)) if abs(times[i] - round(times[i])) < 1e-9]
+    return EkfDecayCrossCheck(
+        predicted_rate_per_s=slowest.rate_per_s,
+        predicted_time_constant_s=slowest.time_constant_s, measured_rate_per_s=rate,
+        start_errors=errors, times_s=[float(times[i]) for i in whole],
+        bias_error_rad_s=[float(bias_error[i]) for i in whole], window_s=tuple(window_s),
+        largest_pitch_deg=float(np.abs(table["pitch_deg"]).max()),
+        largest_pwm=float(np.abs(table["pwm_left"]).max()))
