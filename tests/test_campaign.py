@@ -353,3 +353,39 @@ def test_the_campaign_judges_a_caught_swing_as_botlab_balance_does():
                                stop_when_fallen=True)
     assert not passed(fallen.summary) and fallen.summary["fell_because"] == "firmware STOP"
     assert fallen.table["t"][-1] == pytest.approx(1.0)  # settled at the first whole second
+
+
+def test_a_campaign_on_the_ekf_puts_it_in_every_runs_loop(client, tmp_path, capsys):
+    # Two 1 s runs (about 3 s each on the host with the EKF): one let go at 3 deg, caught; one
+    # at 25 deg, past the cut-off on the EKF's first estimate as on the firmware's.
+    vary = parse_vary({"tilt_deg": {"choice": [3.0, 25.0]}, "duration_sec": 1.0})
+    result = run_campaign(2, vary=vary, seed=0, out_dir=tmp_path / "ekf", client=client,
+                          progress=False, estimator="ekf", worst=2)
+    firmware = run_campaign(2, vary=vary, seed=0, out_dir=tmp_path / "firmware", client=client,
+                            progress=False, worst=0)
+    assert result.summary["estimator"] == "ekf"
+    by_tilt = {r["params"]["tilt_deg"]: r for r in result.records}
+    assert by_tilt[3.0]["passed"] and by_tilt[25.0]["metrics"]["stopped_at_s"] == 0.005
+    # The same robots and starts, another filter in the loop: the caught swing differs.
+    same = {r["params"]["tilt_deg"]: r for r in firmware.records}[3.0]
+    assert by_tilt[3.0]["metrics"]["x_drift_m"] != same["metrics"]["x_drift_m"]
+    assert by_tilt[3.0]["metrics"]["rms_pitch_deg"] != same["metrics"]["rms_pitch_deg"]
+    # Each case is written out to be re-run on the EKF, alone or with botlab balance.
+    case = next(w for w in result.summary["worst"] if w["run"] == by_tilt[3.0]["run"])
+    folder = Path(case["config"]).parent
+    assert (folder / "estimator.txt").read_text().strip() == "ekf"
+    assert "--estimator ekf" in case["command"]
+    again = rerun_case(folder)
+    assert again.summary["estimator"] == "ekf"
+    for name, value in by_tilt[3.0]["metrics"].items():
+        assert again.summary.get(name) == value, name
+    # A firmware campaign is not resumed in the EKF campaign's directory.
+    with pytest.raises(ConfigError):
+        run_campaign(2, vary=vary, seed=0, out_dir=tmp_path / "ekf", client=client,
+                     progress=False)
+    from botlab.diagrams.cli import main
+
+    capsys.readouterr()
+    assert main(["campaign", "--runs", "1", "--estimator", "kalman"]) == 2
+    assert capsys.readouterr().err.strip().endswith(
+        "unknown --estimator 'kalman'; choose firmware or ekf")

@@ -2,6 +2,7 @@
 
     botlab campaign --runs N [--vary FILE] [--scheduler ADDRESS] [--workers K] [--seed S]
                     [--out DIR] [--json] [--config FILE] [--timeout SEC] [--worst K]
+                    [--estimator firmware|ekf]
     botlab envelope [--out DIR] [--workers K] [--scheduler ADDRESS] [--json]
                     [--estimator firmware|ekf]
     botlab faults [--out DIR] [--workers K] [--scheduler ADDRESS] [--json]
@@ -83,6 +84,9 @@ def add_commands(subparsers) -> None:
                           metavar="SEC", help="wall-clock limit per run (default 120)")
     campaign.add_argument("--worst", type=number(int, low=0, high=MAX_RUNS), default=5,
                           metavar="K", help="how many worst cases to write out (default 5)")
+    campaign.add_argument("--estimator", default="firmware", metavar="NAME",
+                          help="the filter every run's cascade reads: firmware (default) or ekf "
+                               "(the robot's ekf settings)")
     _add_cluster_options(campaign)
     campaign.set_defaults(func=run_campaign_command)
 
@@ -116,12 +120,13 @@ def run_campaign_command(args) -> int:
     )
     from botlab.systems.tumbler.config import load_tumbler_config
 
+    _check_estimator(args.estimator)
     vary = load_vary(args.vary, flag="--vary") if args.vary is not None else None
     base = load_tumbler_config(args.config) if args.config is not None else None
     out = Path(args.out) if args.out is not None else DEFAULT_OUT / "campaign"
     result = run_campaign(args.runs, vary=vary, seed=args.seed, out_dir=out,
                           cluster=_cluster(args), base_config=base, timeout_sec=args.timeout,
-                          worst=args.worst, progress=not args.json)
+                          worst=args.worst, progress=not args.json, estimator=args.estimator)
     if args.json:
         print(json.dumps(result.summary, indent=2))
     else:
@@ -134,6 +139,7 @@ def run_envelope_command(args) -> int:
     """``botlab envelope``."""
     from botlab.diagrams.tumbler.studies.envelope import format_envelope, run_envelope
 
+    _check_estimator(args.estimator)
     out = Path(args.out) if args.out is not None else DEFAULT_OUT / "envelope"
     report = run_envelope(out, cluster=_cluster(args), progress=not args.json,
                           estimator=args.estimator)
@@ -144,6 +150,11 @@ def run_envelope_command(args) -> int:
         print(f"\n{report['simulations']} simulations in {report['wall_s']:.0f} s; wrote "
               f"{', '.join(Path(p).name for p in report['files'])} to {out}/")
     return 0
+
+
+def _check_estimator(estimator: str) -> None:
+    if estimator not in ("firmware", "ekf"):
+        raise ValueError(f"unknown --estimator {estimator!r}; choose firmware or ekf")
 
 
 def run_faults_command(args) -> int:

@@ -178,8 +178,10 @@ def passed(summary: dict) -> bool:
                 and summary.get("low_battery_stop_at_s") is None)
 
 
-def balance_command(config_path: str, scenario: Scenario) -> tuple[str, str | None]:
-    """The ``botlab balance`` command that re-runs a scenario, and what it cannot express.
+def balance_command(config_path: str, scenario: Scenario,
+                    estimator: str = "firmware") -> tuple[str, str | None]:
+    """The ``botlab balance`` command that re-runs a scenario (the cascade on ``estimator``),
+    and what it cannot express.
 
     Returns:
         The command, and None when it re-runs the scenario exactly, or a note saying what
@@ -189,6 +191,8 @@ def balance_command(config_path: str, scenario: Scenario) -> tuple[str, str | No
     # "--opt=value" so that argparse takes a negative lean or push as a value, not an option.
     parts = ["botlab balance", f"--config {config_path}", f"--tilt-deg={scenario.tilt_deg!r}",
              f"--duration {scenario.duration_sec!r}", f"--seed {scenario.seed}"]
+    if estimator != "firmware":
+        parts.append(f"--estimator {estimator}")
     notes = []
     push = scenario.push
     if push is not None:

@@ -52,11 +52,17 @@ Output, in ``--out`` (default ``botlab_output/campaign``):
                     the metrics (and results.parquet when pyarrow is installed);
     summary.json    the pass rate with its 95 % Wilson interval, counts, the worst cases;
     worst/run_NNNNNN/config.yaml, scenario.yaml: each worst case, to re-run alone with the
-                    ``botlab balance`` command printed beside it (or `rerun_case`);
+                    ``botlab balance`` command printed beside it (or `rerun_case`); with
+                    ``--estimator ekf``, estimator.txt too;
     campaign.json, vary.yaml, base_config.yaml: what the campaign is.
 
-Resume: a campaign re-started on the same ``--out`` with the same seed, vary file and base
-config runs only the runs not yet in results.jsonl (a line cut short by a kill is dropped and
+Estimator: ``--estimator ekf`` puts the seed's Extended Kalman Filter in every run's loop in place
+of the firmware's filter (``botlab balance --estimator ekf``), with the robot's ``ekf`` settings,
+which the vary file can change like any other path. An EKF run costs about five times a firmware
+one on the host.
+
+Resume: a campaign re-started on the same ``--out`` with the same seed, vary file, base config and
+estimator runs only the runs not yet in results.jsonl (a line cut short by a kill is dropped and
 its run done again); a different campaign in the same directory is an error.
 """
 
@@ -87,6 +93,7 @@ from botlab.diagrams.tumbler.runs.scenario import (
     passed,
     simulate_scenario,
 )
+from botlab.diagrams.tumbler.wiring import ESTIMATORS
 from botlab.systems.config import (
     ConfigError,
     check_tree,
@@ -105,6 +112,8 @@ MAX_RUNS = 1_000_000
 # z for a two-sided 95 % interval.
 WILSON_Z_95 = 1.959963984540054
 RESULTS_JSONL = "results.jsonl"
+# In a worst case's folder of a campaign on the EKF: the estimator its runs used.
+ESTIMATOR_FILE = "estimator.txt"
 STATUSES = ("ok", "error", "timeout", "crashed")
 # The metrics of `botlab balance` recorded per run (see
 # botlab.diagrams.tumbler.runs.balance.summarize).
@@ -514,7 +523,8 @@ def run_one(index: int, job: dict) -> dict:
         sampled = sample_run(spec, job["seed"], index, job["base_yaml"])
         record["params"] = sampled.params
         check_run(sampled)
-        result = simulate_scenario(sampled.config, sampled.scenario, job["timeout_sec"])
+        result = simulate_scenario(sampled.config, sampled.scenario, job["timeout_sec"],
+                                   estimator=job.get("estimator", "firmware"))
         record["metrics"] = {name: _json_value(result.summary.get(name)) for name in METRICS}
         record["passed"] = passed(result.summary)
         record["sim_s"] = sampled.scenario.duration_sec
@@ -560,8 +570,8 @@ def run_campaign(runs: int, vary: VarySpec | None = None, seed: int = 0,
                  scheduler: str | None = None, client=None,
                  base_config: TumblerConfig | None = None,
                  timeout_sec: float = DEFAULT_TIMEOUT_SEC, worst: int = DEFAULT_WORST,
-                 progress: bool = True, cluster: ClusterOptions | None = None
-                 ) -> CampaignResult:
+                 progress: bool = True, cluster: ClusterOptions | None = None,
+                 estimator: str = "firmware") -> CampaignResult:
     """Runs (or resumes) a campaign and writes its results.
 
     Args:
@@ -577,6 +587,8 @@ def run_campaign(runs: int, vary: VarySpec | None = None, seed: int = 0,
         timeout_sec: Wall-clock limit per run.
         worst: How many worst cases to write out.
         progress: Show progress on stderr.
+        estimator: The filter every run's cascade reads: "firmware" or "ekf" (the robot's
+            ``ekf`` settings, which the variations may change too).
 
     Returns:
         The records of runs 0 .. runs - 1 and the summary.
@@ -589,12 +601,17 @@ def run_campaign(runs: int, vary: VarySpec | None = None, seed: int = 0,
     require_number("", "--seed", seed, low=0, integer=True)
     require_number("", "--timeout", timeout_sec, low=0, low_open=True)
     require_number("", "--worst", worst, low=0, integer=True)
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"estimator must be one of {ESTIMATORS}, got {estimator!r}")
     spec = vary or default_vary()
     base_yaml = dump_config(base_config or TumblerConfig())
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     identity = {"seed": seed, "vary": spec.to_data(),
                 "base_config_sha256": hashlib.sha256(base_yaml.encode()).hexdigest()}
+    if estimator != "firmware":
+        # Only then, so that a firmware campaign's directory from before resumes.
+        identity["estimator"] = estimator
     _claim_directory(out, identity)
     (out / "vary.yaml").write_text(spec.to_yaml())
     (out / "base_config.yaml").write_text(base_yaml)
@@ -602,7 +619,7 @@ def run_campaign(runs: int, vary: VarySpec | None = None, seed: int = 0,
     done = read_records(out / RESULTS_JSONL)
     todo = [i for i in range(runs) if i not in done]
     job = {"vary": spec.to_data(), "source": spec.source, "base_yaml": base_yaml, "seed": seed,
-           "timeout_sec": float(timeout_sec)}
+           "timeout_sec": float(timeout_sec), "estimator": estimator}
     started = time.perf_counter()
     bar = TextProgress("campaign", runs, runs - len(todo), enabled=progress)
     tag = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:12]
@@ -625,11 +642,12 @@ def run_campaign(runs: int, vary: VarySpec | None = None, seed: int = 0,
     wall = time.perf_counter() - started
     records = [done[i] for i in range(runs)]
     summary = summarize_campaign(records, seed=seed, worst=worst)
+    summary["estimator"] = estimator
     ran = [done[i] for i in todo]
     simulated = sum(record.get("sim_s", 0.0) for record in ran)
     summary["this_session"] = {"runs": len(todo), "wall_s": wall, "simulated_s": simulated,
                                "sim_s_per_wall_s": simulated / wall if wall > 0 else None}
-    write_outputs(out, records, spec, summary, seed, base_yaml)
+    write_outputs(out, records, spec, summary, seed, base_yaml, estimator)
     return CampaignResult(records=records, summary=summary, out_dir=out, ran=todo)
 
 
@@ -767,8 +785,9 @@ def _cell(value) -> str:
 
 
 def write_outputs(out: Path, records: list[dict], spec: VarySpec, summary: dict, seed: int,
-                  base_yaml: str) -> None:
-    """Writes results.csv (and .parquet), summary.json and the worst cases' files."""
+                  base_yaml: str, estimator: str = "firmware") -> None:
+    """Writes results.csv (and .parquet), summary.json and the worst cases' files (with the
+    EKF in the loop, each case's folder says so in ``estimator.txt``)."""
     columns = csv_columns(spec)
     rows = [{"run": r["run"], "status": r["status"], "passed": r["passed"], **r["params"],
              **(r["metrics"] or {}), "error": r["error"]} for r in records]
@@ -790,18 +809,26 @@ def write_outputs(out: Path, records: list[dict], spec: VarySpec, summary: dict,
         folder.mkdir(parents=True, exist_ok=True)
         dump_config(run.config, folder / "config.yaml")
         dump_config(run.scenario, folder / "scenario.yaml")
-        command, note = balance_command(str(folder / "config.yaml"), run.scenario)
+        marker = folder / ESTIMATOR_FILE
+        if estimator != "firmware":
+            marker.write_text(estimator + "\n")
+        elif marker.exists():
+            marker.unlink()
+        command, note = balance_command(str(folder / "config.yaml"), run.scenario, estimator)
         entry.update(config=str(folder / "config.yaml"), scenario=str(folder / "scenario.yaml"),
                      command=command, note=note)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
 
 
 def rerun_case(folder: str | Path, timeout_sec: float | None = None):
-    """Re-runs one written-out case (``worst/run_NNNNNN``) alone; returns its `TumblerRun`."""
+    """Re-runs one written-out case (``worst/run_NNNNNN``) alone, on the estimator it ran
+    with; returns its `TumblerRun`."""
     folder = Path(folder)
     config = load_config(TumblerConfig, filename=folder / "config.yaml")
     scenario = load_config(Scenario, filename=folder / "scenario.yaml")
-    return simulate_scenario(config, scenario, timeout_sec)
+    marker = folder / ESTIMATOR_FILE
+    estimator = marker.read_text().strip() if marker.is_file() else "firmware"
+    return simulate_scenario(config, scenario, timeout_sec, estimator=estimator)
 
 
 def format_campaign(summary: dict) -> str:
