@@ -60,8 +60,8 @@ edges: each wheel's angle from its encoder's origin (the edge below where it sta
   it over the tick (the last estimate's mean wheel rate, plus or minus the part of the yaw rate
   that wheel sees), and the mean count's interval middle is the mean wheel angle plus white
   noise of the quantization's variance, at every tick. A wheel that stands still holds its
-  count, so that noise is anything but white: against the 3-D robot that filter is sure of x to
-  a fraction of its error.
+  count, so that noise is anything but white: against the 3-D robot that filter's x is three
+  times as far off as it claims.
 
 Q and R (`measurement_noise`, `process_noise`, derivations in `EkfConfig`'s comments and the
 README): R from the MPU6050 model's noise densities over its DLPF bandwidth, the int16 rounding
@@ -155,7 +155,7 @@ class EkfConfig:
     # likelier interval (`encoder_update`). "white" (the first version): the mean count, signed
     # by the predicted turn, is the mean wheel angle plus white noise of the quantization's
     # variance, at every tick; a wheel at rest holds its count, so that noise is not white, and
-    # it made the filter sure of x to a tenth of the error it had (e^2 / P 5 to 8, README).
+    # the filter's x was three times as far off as it claimed (e^2 / P 7.8, README).
     # The continuous form reads them "white" (a continuous-time h has no crossings).
     encoder_model: str = "crossings"
     # What f leaves out, from its one-tick prediction error against the 3-D simulation, started
