@@ -22,6 +22,7 @@ from botlab.diagrams.tumbler.studies.ekf_consistency import (
     chi2_band,
     chi2_quantile,
 )
+from botlab.diagrams.tumbler.studies.ekf_noise import measure_noise
 from botlab.diagrams.tumbler.studies.ekf_stability import (
     analyze_tumbler_ekf,
     ekf_decay_cross_check,
@@ -365,3 +366,18 @@ def test_the_friction_holds_a_wheel_in_its_band_and_slides_one_beyond(model):
     mean, slope, residual = friction_statistics(band, 0.1 * band, 0.0, band, h * gain)
     assert -1.0 / (h * gain) < slope < 0.0 and residual > 0.0
     assert slope == pytest.approx(-0.5 / (h * gain), rel=1e-9)
+
+
+def test_the_noise_study_measures_what_q_is_made_of(capsys):
+    # One run of 1 s (the defaults' figures are from 16 runs of 3 s: botlab study ekf-noise).
+    report = measure_noise(runs=1, duration_sec=1.0, local=True, progress=False)
+    # f's velocity error is a torque between the wheels and the body...
+    assert report.wheel_torque_share > 0.999
+    assert 0.3 < report.wheel_torque_density / CONFIG.ekf.q_wheel_torque_nm2_s < 3.0
+    # ... the half difference's is the gyro's noise it integrates (per 8-tick block: the
+    # trapezoid shares each sample between two ticks), and no encoder pulse is signed wrong.
+    assert report.half_difference_density_per_block == pytest.approx(
+        report.half_difference_density_from_gz, rel=0.5)
+    assert report.sign_errors == 0
+    assert main(["study", "ekf-noise", "--runs", "0"]) == 2
+    assert "--runs must be at least 1" in capsys.readouterr().err
