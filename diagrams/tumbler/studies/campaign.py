@@ -58,7 +58,7 @@ Output, in ``--out`` (default ``botlab_output/campaign``):
 
 Estimator: ``--estimator ekf`` puts the seed's Extended Kalman Filter in every run's loop in place
 of the firmware's filter (``botlab balance --estimator ekf``), with the robot's ``ekf`` settings,
-which the vary file can change like any other path. An EKF run costs about six times a firmware
+which the vary file can change like any other path. An EKF run costs six to ten times a firmware
 one on the host.
 
 Resume: a campaign re-started on the same ``--out`` with the same seed, vary file, base config and
