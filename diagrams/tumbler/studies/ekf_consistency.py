@@ -11,25 +11,32 @@ to Tracking and Navigation*, ch. 5.4), on N runs that differ only in their seeds
   of freedom over N if the filter's P is its real error covariance. Reported: the mean over runs
   and ticks, the 95 % band of the per-tick average, and the fraction of ticks whose average is
   inside it (0.95 for a consistent filter).
-- **NIS**, the normalised innovation squared ``nu^T S^-1 nu`` of each update (m = 4), the same way.
-  It needs no truth, so it can be run on the real robot's logs.
-- **Whiteness**: each measurement's innovation, normalised by its predicted standard deviation,
-  should be uncorrelated from tick to tick. Reported: the autocorrelation at lags 1 to 5, pooled
-  over the runs, against its 95 % band ``+-1.96 / sqrt(N K)``.
+- **NIS**, the normalised innovation squared ``nu^T S^-1 nu`` of each update's Gaussian
+  measurements (m = 3, the chip's ay, az and gx, with the default crossings encoder model; 4 with
+  the white one, its wheel angle among them), the same way. It needs no truth, so it can be run
+  on the real robot's logs.
+- **Whiteness**: each Gaussian measurement's innovation, normalised by its predicted standard
+  deviation, should be uncorrelated from tick to tick. Reported: the autocorrelation at lags 1
+  to 5, pooled over the runs, against its 95 % band ``+-1.96 / sqrt(N K)``.
+- **The encoders' crossings** (crossings model): each is an update of its own, whose innovation
+  over its predicted standard deviation should have a mean square of 1 and be uncorrelated with
+  the same wheel's next crossing (band ``+-1.96 / sqrt(pairs)``). A tick without a pulse is no
+  measurement, so it has no innovation to check.
 
 Two truths:
 
 - ``model``: the filter's own model as the truth. f with white process noise of Q's density
   (Euler-Maruyama between the samples), h with Gaussian noise of R, the encoder's angle
-  unquantized, the bias a random walk, the start drawn from the filter's P0; the firmware's
-  balance PD on the estimate keeps it up. This checks the filter itself (its Jacobians, its
-  discretization, its update), and needs no 3-D plant, so it is cheap.
+  unquantized for the white encoder model and counted by edges for the crossings one (the
+  wheels anywhere in their first interval), the bias a random walk, the start drawn from the
+  filter's P0; the firmware's balance PD on the estimate keeps it up. This checks the filter
+  itself (its Jacobians, its discretization, its update, its statistical friction), and needs no
+  3-D plant, so it is cheap.
 - ``simulation``: the 3-D diagram, the firmware balancing from a lean drawn in +-1 deg, the
   wheels starting anywhere between two encoder edges, the EKF beside the firmware's filter
-  (``with_ekf``): whether the derived Q and R describe the real mismatch. Its x is measured by
-  unsigned counts whose sign is guessed at the wheels' reversals, an error that no white R
-  describes (`botlab.systems.tumbler.extended_kalman_filter`), so NEES is also given over the
-  four other states.
+  (``with_ekf``): whether the measured Q and the derived R describe the real mismatch. NEES is
+  also given over the four states other than x (the first version's white encoder model made x
+  inconsistent; with crossings it is not).
 
 Many runs are a campaign on Dask (`botlab.diagrams.dask_pool`), one run per task.
 
