@@ -313,6 +313,11 @@ def test_a_q_or_r_that_is_not_positive_definite_is_a_clear_error(tmp_path):
     skew[0, 1] = 0.5
     with pytest.raises(ConfigError, match="measurement_noise_matrix must be symmetric"):
         EkfConfig(measurement_noise_matrix=skew.tolist()).check("ekf")
+    # The seed's continuous form has no crossings to read: it says which setting to change.
+    with pytest.raises(ConfigError, match="set ekf.encoder_model to white"):
+        EkfConfig(form="continuous").check("ekf")
+    with pytest.raises(ConfigError, match="ekf.encoder_model must be one of crossings, white"):
+        EkfConfig(encoder_model="signed").check("ekf")
 
 
 def test_the_command_line(tmp_path, capsys):
