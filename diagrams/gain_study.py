@@ -23,6 +23,16 @@ workers, and a study that was killed and resumed is the study that would have ru
 kill. The first trials are the robot's warm starts (its stock gains), evaluated like any other
 candidate and added as finished trials.
 
+Constraints against a reference. A problem may name a reference gain set (the Tumbller's
+stock gains) and a ``constraints(breakdown, reference_breakdown)`` function: each simulated
+candidate then gets named constraint values, met when at most 0 (Optuna's convention), stored
+with the trial (``Trial.set_constraint``, which TPE reads: a candidate that violates them is
+ranked after every one that meets them, by its total violation, so the search learns where the
+feasible region is while the trial keeps its true cost). The winner is the least cost among
+the candidates that meet both the margin floor and the constraints. The reference is simulated
+once, when the first candidate needs it, and kept in the study's storage (a resumed study does
+not simulate it again); a warm start with the reference's gains reuses its runs.
+
 Resume. ``out_dir`` holds ``study.db`` (Optuna's storage) and ``study.json`` (what the study
 is). Re-run with the same problem and seed, the study skips every finished trial, marks a
 trial that was running when the process died as failed (Optuna's own record of it) and does it
@@ -64,6 +74,13 @@ class NoFeasibleCandidate(GainStudyError):
     def __init__(self, message: str, closest: "TrialRecord | None"):
         super().__init__(message)
         self.closest = closest
+
+
+class NoCandidateMeetsConstraints(NoFeasibleCandidate):
+    """Candidates met the floor, none the constraints against the reference.
+
+    ``closest`` is the simulated candidate of least total violation (then least cost).
+    """
 
 
 @dataclass(frozen=True)
@@ -171,6 +188,19 @@ class TrialRecord:
     shortfall: float = 0.0
     # "sampled", or "warm start: NAME".
     origin: str = "sampled"
+    # The constraints against the reference (name -> value, met when <= 0); empty when the
+    # problem has none or the candidate was not simulated.
+    constraints: dict = field(default_factory=dict)
+
+    @property
+    def violation(self) -> float:
+        """The constraints' total violation (the sum of the positive values; 0 when met)."""
+        return float(sum(v for v in self.constraints.values() if v > 0.0))
+
+    @property
+    def meets_constraints(self) -> bool:
+        """Simulated, and every constraint at most 0 (true when the problem has none)."""
+        return self.feasible and self.violation == 0.0
 
 
 @dataclass
@@ -197,6 +227,12 @@ class GainProblem:
     warm_starts: list = field(default_factory=list)
     # TPE's random trials before its model starts.
     startup_trials: int = 10
+    # (name, params) of the gains the constraints compare with, or None for no constraints.
+    reference: tuple | None = None
+    # (breakdown, reference breakdown) -> {name: value}, each met when <= 0.
+    constraints: Callable[[dict, dict], dict] | None = None
+    # What the constraints ask, in words, for messages ("no worse than stock by 0.1 ...").
+    constraints_text: str = ""
 
 
 @dataclass
@@ -211,12 +247,22 @@ class StudyResult:
     skipped_warm_starts: list[str]
     wall_s: float
     simulations: int
+    # The reference's run ({"name", "params", "cost", "breakdown"}), None without constraints
+    # or when no candidate was simulated.
+    reference: dict | None = None
 
     @property
     def best(self) -> TrialRecord | None:
-        """The feasible trial of least cost (the first, on a tie)."""
-        feasible = [r for r in self.records if r.feasible]
+        """The trial of least cost that meets the floor and the constraints (first on a tie)."""
+        feasible = [r for r in self.records if r.meets_constraints]
         return min(feasible, key=lambda r: (r.cost, r.index)) if feasible else None
+
+    @property
+    def closest(self) -> TrialRecord | None:
+        """The simulated trial of least constraint violation (then cost, then index)."""
+        simulated = [r for r in self.records if r.feasible]
+        return (min(simulated, key=lambda r: (r.violation, r.cost, r.index)) if simulated
+                else None)
 
 
 def _quiet_optuna():
@@ -268,7 +314,8 @@ def _record(trial) -> TrialRecord:
                        feasible=attrs["feasible"], margins=attrs.get("margins", {}),
                        breakdown=attrs.get("breakdown", {}), reason=attrs.get("reason", ""),
                        shortfall=attrs.get("shortfall", 0.0),
-                       origin=attrs.get("origin", "sampled"))
+                       origin=attrs.get("origin", "sampled"),
+                       constraints=dict(trial.constraints))
 
 
 def read_study(out_dir: str | Path, study=None) -> list[TrialRecord]:
@@ -314,6 +361,27 @@ def lazy_client(client=None, scheduler: str | None = None, workers: int = 2):
         yield get
 
 
+def _simulate(problem: GainProblem, cluster, tag: str, candidates: list) -> dict:
+    """Runs the candidates' simulations together: ``{key: (cost, breakdown)}``.
+
+    ``candidates`` is a list of ``(key, params)``; the results of each are combined in the
+    order of its tasks, whatever order they finish in.
+    """
+    pool = TaskPool(cluster(), problem.task_function, problem.common)
+    expected, results = {}, {}
+    for key, params in candidates:
+        tasks = problem.tasks(params)
+        expected[key] = [name for name, _ in tasks]
+        results[key] = {}
+        for name, item in tasks:
+            pool.submit(item, f"botlab-{problem.name}-{tag}-{key}-{name}", tag=(key, name))
+    for (key, name), _, result, error in pool:
+        results[key][name] = None if error is not None else result
+    return {key: problem.combine(params, {name: results[key].get(name)
+                                          for name in expected[key]})
+            for key, params in candidates}
+
+
 def run_gain_study(problem: GainProblem, out_dir: str | Path, trials: int, seed: int = 0,
                    batch: int = 1, client=None, scheduler: str | None = None, workers: int = 2,
                    progress: bool = True) -> StudyResult:
@@ -336,6 +404,8 @@ def run_gain_study(problem: GainProblem, out_dir: str | Path, trials: int, seed:
     Raises:
         GainStudyError: A bad count, or ``out_dir`` holds another study.
         NoFeasibleCandidate: No trial met the margin floor (the files are written first).
+        NoCandidateMeetsConstraints: Trials met the floor, none the constraints against the
+            reference (the files are written first).
     """
     if not (isinstance(trials, int) and trials >= 1):
         raise GainStudyError(f"--trials must be a whole number >= 1, got {trials!r}")
@@ -345,6 +415,7 @@ def run_gain_study(problem: GainProblem, out_dir: str | Path, trials: int, seed:
         raise GainStudyError(f"--batch must be a whole number >= 1, got {batch!r}")
     for gain_range in problem.space:
         gain_range.check()
+    constrained = problem.constraints is not None and problem.reference is not None
     optuna = _quiet_optuna()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -374,6 +445,8 @@ def run_gain_study(problem: GainProblem, out_dir: str | Path, trials: int, seed:
                        enabled=progress)
     tag = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:10]
     simulations = 0
+    # The reference's run, kept in the study's storage once simulated.
+    reference = study.user_attrs.get("reference") if constrained else None
     with lazy_client(None if callable(client) else client, scheduler, workers) as own:
         cluster = client if callable(client) else own
         for start in range(0, len(todo), batch):
@@ -389,37 +462,52 @@ def run_gain_study(problem: GainProblem, out_dir: str | Path, trials: int, seed:
                     asked.append((index, trial, dict(trial.params), "sampled"))
             verdicts = {index: problem.check(params) for index, _, params, _ in asked}
             feasible = [entry for entry in asked if verdicts[entry[0]].feasible]
-            results: dict[int, dict] = {index: {} for index, *_ in feasible}
-            if feasible:
-                pool = TaskPool(cluster(), problem.task_function, problem.common)
-                expected = {}
-                for index, _, params, _ in feasible:
-                    tasks = problem.tasks(params)
-                    expected[index] = [name for name, _ in tasks]
-                    for name, item in tasks:
-                        pool.submit(item, f"botlab-{problem.name}-{tag}-{index}-{name}",
-                                    tag=(index, name))
-                        simulations += 1
-                for (index, name), _, result, error in pool:
-                    results[index][name] = None if error is not None else result
+            pending = []
+            if constrained and feasible and reference is None:
+                name, params = problem.reference
+                pending.append(("reference", {k: float(params[k]) for k in ranges}))
+            reused = {}
+            for index, _, params, _ in feasible:
+                if reference is not None and params == reference["params"]:
+                    reused[index] = (reference["cost"], reference["breakdown"])
+                elif pending and params == pending[0][1]:
+                    reused[index] = "reference"
+                else:
+                    pending.append((index, params))
+            outcomes = {}
+            if pending:
+                outcomes = _simulate(problem, cluster, tag, pending)
+                simulations += sum(len(problem.tasks(params)) for _, params in pending)
+            if "reference" in outcomes:
+                cost, breakdown = outcomes["reference"]
+                reference = {"name": problem.reference[0], "params": pending[0][1],
+                             "cost": float(cost), "breakdown": breakdown}
+                study.set_user_attr("reference", reference)
+            for index, value in reused.items():
+                outcomes[index] = outcomes["reference"] if value == "reference" else value
             for index, trial, params, origin in asked:
                 verdict = verdicts[index]
                 attrs = {"index": index, "feasible": verdict.feasible,
                          "margins": verdict.margins, "reason": verdict.reason,
                          "shortfall": verdict.shortfall, "origin": origin}
+                constraints = {}
                 if verdict.feasible:
-                    ordered = {name: results[index].get(name) for name in expected[index]}
-                    cost, breakdown = problem.combine(params, ordered)
+                    cost, breakdown = outcomes[index]
                     attrs["breakdown"] = breakdown
+                    if constrained:
+                        constraints = {k: float(v) for k, v in problem.constraints(
+                            breakdown, reference["breakdown"]).items()}
                 else:
                     cost = REJECTED_COST + verdict.shortfall
                 if trial is None:
                     study.add_trial(optuna.trial.create_trial(
                         params=params, distributions=distributions, value=float(cost),
-                        user_attrs=attrs))
+                        user_attrs=attrs, constraints=constraints or None))
                 else:
                     for key, value in attrs.items():
                         trial.set_user_attr(key, value)
+                    for key, value in constraints.items():
+                        trial.set_constraint(key, value)
                     study.tell(trial, float(cost))
                 bar.update("simulated" if verdict.feasible else "rejected")
     bar.close()
@@ -427,23 +515,42 @@ def run_gain_study(problem: GainProblem, out_dir: str | Path, trials: int, seed:
     records = [r for r in records if r.index < trials]
     result = StudyResult(records=records, out_dir=out, evaluated=todo,
                          skipped_warm_starts=skipped, wall_s=time.perf_counter() - started,
-                         simulations=simulations)
+                         simulations=simulations, reference=reference)
     write_trials_csv(result, out / "trials.csv")
     plot_history(result.records, out / "history.png", title=f"{problem.name}: cost per trial")
     if result.best is None:
+        if result.closest is not None:
+            raise NoCandidateMeetsConstraints(
+                _no_constrained_message(records, result.closest, problem),
+                result.closest)
         closest = min(records, key=lambda r: (r.shortfall, r.index)) if records else None
         raise NoFeasibleCandidate(_no_feasible_message(len(records), closest), closest)
     return result
 
 
+def _gains_text(record: TrialRecord) -> str:
+    return ", ".join(f"{k} {v:.4g}" for k, v in record.params.items())
+
+
+def _no_constrained_message(records: list[TrialRecord], closest: TrialRecord,
+                            problem: GainProblem) -> str:
+    unmet = ", ".join(f"{k} {v:+.3g}" for k, v in closest.constraints.items() if v > 0.0)
+    simulated = sum(r.feasible for r in records)
+    return (f"no candidate of {len(records)} ({simulated} met the margin floor and were "
+            f"simulated) met the constraints against the "
+            f"{problem.reference[0]} gains ({problem.constraints_text}); the closest was trial "
+            f"{closest.index} ({_gains_text(closest)}), cost {closest.cost:.4g}, violating "
+            f"{unmet} (total {closest.violation:.3g}). Run more trials, widen the ranges or "
+            "loosen the constraint")
+
+
 def _no_feasible_message(count: int, closest: TrialRecord | None) -> str:
     if closest is None:
         return "no candidate was tried"
-    gains = ", ".join(f"{k} {v:.4g}" for k, v in closest.params.items())
     numbers = ", ".join(f"{k} {_short(v)}" for k, v in closest.margins.items())
     return (f"no candidate of {count} met the margin floor; the closest was trial "
-            f"{closest.index} ({gains}): {closest.reason} ({numbers}). Lower the floor or "
-            "widen the ranges")
+            f"{closest.index} ({_gains_text(closest)}): {closest.reason} ({numbers}). Lower "
+            "the floor or widen the ranges")
 
 
 def _short(value) -> str:
@@ -459,14 +566,21 @@ def write_trials_csv(result: StudyResult, path: Path) -> Path:
     names = list(result.records[0].params) if result.records else []
     margin_keys = sorted({k for r in result.records for k, v in r.margins.items()
                           if not isinstance(v, (dict, list))})
+    constraint_keys = list(dict.fromkeys(k for r in result.records for k in r.constraints))
+    extra = ["meets_constraints", "violation", *constraint_keys] if constraint_keys else []
     with path.open("w", newline="") as stream:
         writer = csv.writer(stream)
-        writer.writerow(["trial", "origin", *names, "cost", "feasible", "reason", *margin_keys])
+        writer.writerow(["trial", "origin", *names, "cost", "feasible", "reason", *margin_keys,
+                         *extra])
         for r in result.records:
+            constraint_cells = ([r.meets_constraints if r.feasible else "",
+                                 repr(r.violation) if r.feasible else "",
+                                 *(repr(r.constraints[k]) if k in r.constraints else ""
+                                   for k in constraint_keys)] if extra else [])
             writer.writerow([r.index, r.origin, *(repr(r.params[n]) for n in names),
                              repr(r.cost), r.feasible, r.reason,
                              *("" if r.margins.get(k) is None else r.margins.get(k)
-                               for k in margin_keys)])
+                               for k in margin_keys), *constraint_cells])
     return path
 
 
@@ -478,11 +592,19 @@ def plot_history(records: list[TrialRecord], path: Path, title: str = "cost per 
     feasible = [r for r in records if r.feasible]
     rejected = [r for r in records if not r.feasible]
     if feasible:
-        axis.plot([r.index for r in feasible], [r.cost for r in feasible], "o", ms=4,
-                  color="tab:blue", label="simulated")
+        meets = [r for r in feasible if r.meets_constraints]
+        violates = [r for r in feasible if not r.meets_constraints]
+        if meets:
+            axis.plot([r.index for r in meets], [r.cost for r in meets], "o", ms=4,
+                      color="tab:blue", label="simulated" if not violates else
+                      "simulated, meets the constraints")
+        if violates:
+            axis.plot([r.index for r in violates], [r.cost for r in violates], "o", ms=4,
+                      mfc="none", color="tab:orange",
+                      label="simulated, violates the constraints")
         best, line_x, line_y = math.inf, [], []
         for r in sorted(records, key=lambda r: r.index):
-            if r.feasible and r.cost < best:
+            if r.meets_constraints and r.cost < best:
                 best = r.cost
             if math.isfinite(best):
                 line_x.append(r.index)
@@ -536,8 +658,11 @@ def study_json(study: StudyResult, settings, reports: list, out_dir: Path,
         "simulations_this_session": study.simulations,
         "wall_s_this_session": study.wall_s,
         "rejected": sum(not r.feasible for r in study.records),
+        "violating_constraints": sum(r.feasible and not r.meets_constraints
+                                     for r in study.records),
         "best_trial": best.index,
         "best_gains": best.params,
+        "best_constraints": best.constraints,
         **(after_best or {}),
         "searched": [dataclasses.asdict(g) for g in settings.gains],
         "floor": dataclasses.asdict(settings.floor),

@@ -109,12 +109,13 @@ def test_a_floor_no_candidate_meets_reports_the_closest(tmp_path, capsys):
     closest = min(records, key=lambda r: r.shortfall)
     assert f"the closest was trial {closest.index}" in err
     assert f"kp_balance {closest.params['kp_balance']:.4g}" in err
-    # The stock gains (trial 0) have 12.6 / -9.0 dB on the kit motor (13.0 / -9.8 on the
-    # datasheet motor, before issue 18's defaults): short of 40 dB both ways.
+    # The stock gains (trial 0) have 11.2 / -9.0 dB (lifted) on the kit motor with the
+    # chip's 2.18 ms latency (12.6 / -9.0 with 1.86 ms; 13.0 / -9.8 on the datasheet motor):
+    # short of 40 dB both ways.
     stock = records[0]
     assert stock.origin == "warm start: stock"
-    assert stock.margins["gain_margin_db"] == pytest.approx(12.60, abs=0.05)
-    assert stock.shortfall == pytest.approx((40 - 12.60) + (40 - 9.04), abs=0.1)
+    assert stock.margins["gain_margin_db"] == pytest.approx(11.21, abs=0.05)
+    assert stock.shortfall == pytest.approx((40 - 11.21) + (40 - 9.04), abs=0.1)
     # Nothing was simulated: a rejected candidate has no cost breakdown.
     assert all(not r.breakdown for r in records)
 

@@ -3,8 +3,8 @@
     botlab tune optimize [--gains kp_balance,kd_balance,kp_speed,ki_speed] [--range NAME=LO:HI]
                          [--trials 100] [--robots 2] [--seed 0] [--batch 1] [--workers 2]
                          [--scheduler ADDRESS] [--min-gain-margin-db 6]
-                         [--min-phase-margin-deg 30] [--campaign-runs 100] [--quick]
-                         [--no-baselines]
+                         [--min-phase-margin-deg 30] [--no-worse-margin 0.1 |
+                         --no-stock-check] [--campaign-runs 100] [--quick] [--no-baselines]
                          [--export-sketch SKETCH_DIR] [--config FILE] [--out DIR] [--json]
 
 See `botlab.diagrams.tumbler.studies.optimize` for the objective, the margin floor and the
@@ -17,6 +17,7 @@ import json
 import sys
 from pathlib import Path
 
+from botlab.diagrams.cli.common import number
 from botlab.diagrams.output_folder import DEFAULT_OUT
 
 
@@ -44,6 +45,13 @@ def add_arguments(parser) -> None:
                        help="reject candidates with less gain margin, up or down (default 6)")
     group.add_argument("--min-phase-margin-deg", type=float, default=None, metavar="DEG",
                        help="reject candidates with less phase margin (default 30)")
+    group.add_argument("--no-worse-margin", type=number(float), default=None, metavar="COST",
+                       help="the winner must catch a larger push than the stock gains and be "
+                            "no worse on any scenario, on the configured robot, by more than "
+                            "this cost (default 0.1)")
+    group.add_argument("--no-stock-check", action="store_true",
+                       help="do not enforce that check (the winner is the least cost that "
+                            "meets the margin floor)")
     group.add_argument("--campaign-runs", type=int, default=None, metavar="N",
                        help="runs of the pass-rate campaign per compared gain set "
                             "(default 100; 10 with --quick; 0: none)")
@@ -58,6 +66,7 @@ def run_optimize(args, config) -> int:
     from botlab.diagrams.gain_study import GainStudyError, choose_ranges
     from botlab.diagrams.tumbler.studies.optimize import (
         DEFAULT_GAINS,
+        NO_WORSE_MARGIN,
         NOT_GAINS,
         TUNABLE,
         MarginFloor,
@@ -81,13 +90,18 @@ def run_optimize(args, config) -> int:
         floor.gain_margin_db = args.min_gain_margin_db
     if args.min_phase_margin_deg is not None:
         floor.phase_margin_deg = args.min_phase_margin_deg
+    margin = NO_WORSE_MARGIN if args.no_worse_margin is None else args.no_worse_margin
+    if args.no_stock_check:
+        if args.no_worse_margin is not None:
+            raise GainStudyError("--no-worse-margin and --no-stock-check contradict each other")
+        margin = None
     campaign_runs = args.campaign_runs if args.campaign_runs is not None else (
         10 if args.quick else 100)
     if campaign_runs < 0:
         raise GainStudyError(f"--campaign-runs must be 0 or more, got {campaign_runs}")
     settings = TumblerStudySettings(gains=ranges, trials=args.trials, seed=args.seed,
                                     batch=args.batch, floor=floor, objective=objective,
-                                    campaign_runs=campaign_runs)
+                                    campaign_runs=campaign_runs, no_worse_margin=margin)
     out = Path(args.out) if args.out is not None else DEFAULT_OUT / "tune" / "optimize"
     outcome = optimize_tumbler(config, settings, out, scheduler=args.scheduler,
                                workers=args.workers, progress=not args.json,

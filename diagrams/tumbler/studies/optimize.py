@@ -43,7 +43,19 @@ the cascade's gains. Each candidate is judged in two steps:
    the stock gains sit near 1.
 
 The first trial is the configured (stock) gains, so the study shows it if they are already
-the best for this objective. After the search the winner is compared with the stock gains,
+the best for this objective.
+
+3. **The check against the stock gains** (issue 16), enforced as constraints
+   (`stock_constraints`, Optuna's constraints, which TPE reads): on the configured robot (robot
+   0 of the objective, with its noise seed; not the sampled robots, on which a candidate may be
+   worse), a candidate must catch a larger rung of the push ladder than the stock gains do, and
+   on every scenario of the objective (the release, each rung, the drive-and-turn) cost at most
+   ``no_worse_margin`` (default `NO_WORSE_MARGIN` = 0.1) more than the stock gains. The winner
+   is the least-cost candidate that meets the floor and these; if none does, the study says so
+   and names the one that came closest (least total violation). ``no_worse_margin`` None turns
+   the check off (the winner is then the least cost that meets the floor).
+
+After the search the winner is compared with the stock gains,
 Ziegler-Nichols (from the lifted model's Ku and Tu, `ziegler_nichols`) and the seed's recipe
 (`tune_recipe`) on the same scenarios and seeds: the cost broken down, the margins, the
 largest push caught forward and backward (the envelope's bisection at the CoM), and the pass
@@ -209,8 +221,13 @@ class TuningObjective:
 
 
 def quick_objective() -> TuningObjective:
-    """Short scenarios on the configured robot alone (``--quick``, the tests, the notebook)."""
-    return TuningObjective(release_sec=2.0, push_forces_n=[3.0, 4.0], push_run_sec=2.5,
+    """Short scenarios on the configured robot alone (``--quick``, the tests, the notebook).
+
+    Two rungs: one the stock gains catch (3 N) and the next rung of the default ladder (3.5 N),
+    which they do not on the kit motor (they catch 3.25 N at the CoM), so that the check
+    against the stock gains has a larger push to ask for.
+    """
+    return TuningObjective(release_sec=2.0, push_forces_n=[3.0, 3.5], push_run_sec=2.5,
                            drive_turn_at_sec=2.5, drive_stop_at_sec=3.5, drive_sec=4.0,
                            robots=0)
 
@@ -471,6 +488,37 @@ class TumblerStudySettings:
     objective: TuningObjective = field(default_factory=TuningObjective)
     campaign_runs: int = 100
     startup_trials: int = 10
+    # The check against the stock gains as constraints (`stock_constraints`); None: off.
+    no_worse_margin: float | None = NO_WORSE_MARGIN
+
+
+def stock_constraints(breakdown: dict, stock: dict, margin: float, ladder: list) -> dict:
+    """The check against the stock gains, as constraints met when at most 0.
+
+    On the configured robot (``per_robot[0]``: robot 0, its own noise seed):
+
+    - ``no_worse:<scenario>``: the candidate's cost on the scenario minus the stock gains',
+      minus ``margin``, for every scenario of the objective (the push rungs too: falling where
+      the stock gains stand costs 10 or more);
+    - ``larger_push``: the first rung of the ladder above the largest the stock gains catch,
+      minus the largest the candidate catches (N): met when it catches that rung or a higher
+      one. When the stock gains catch the whole ladder there is no larger push to ask for:
+      the constraint is then the top rung plus 1 N, never met (add a rung).
+
+    Args:
+        breakdown: The candidate's `combine` breakdown.
+        stock: The stock gains' breakdown, same scenarios and seeds.
+        margin: How much more cost a scenario may have (`NO_WORSE_MARGIN`).
+        ladder: The objective's push forces, N.
+    """
+    values = {f"no_worse:{name}": scenario["per_robot"][0]
+              - stock["scenarios"][name]["per_robot"][0] - margin
+              for name, scenario in breakdown["scenarios"].items()}
+    stock_caught = stock["largest_ladder_push_caught_n"][0]
+    above = [float(f) for f in ladder if f > stock_caught]
+    needed = min(above) if above else max(float(f) for f in ladder) + 1.0
+    values["larger_push"] = needed - breakdown["largest_ladder_push_caught_n"][0]
+    return values
 
 
 def tumbler_problem(config: TumblerConfig, settings: TumblerStudySettings,
@@ -495,11 +543,22 @@ def tumbler_problem(config: TumblerConfig, settings: TumblerStudySettings,
                 "floor": dataclasses.asdict(settings.floor),
                 "base_config": base_yaml}
     stock = {g.name: getattr(config.gains, g.name) for g in settings.gains}
+    margin = settings.no_worse_margin
+    constraints = {}
+    if margin is not None:
+        identity["no_worse_margin"] = margin
+        ladder = list(objective.push_forces_n)
+        constraints = {
+            "reference": ("stock", stock),
+            "constraints": lambda breakdown, reference: stock_constraints(
+                breakdown, reference, margin, ladder),
+            "constraints_text": f"on the configured robot: a larger push caught on the "
+                                f"ladder, and no scenario worse by more than {margin:g}"}
     return GainProblem(name="tumbler", space=list(settings.gains), check=check, tasks=tasks,
                        task_function=simulate_task, common=common,
                        combine=lambda params, results: combine(objective, results),
                        identity=identity, warm_starts=[("stock", stock)],
-                       startup_trials=settings.startup_trials)
+                       startup_trials=settings.startup_trials, **constraints)
 
 
 @dataclass
@@ -592,24 +651,35 @@ def compare(config: TumblerConfig, settings: TumblerStudySettings, study: StudyR
 
 
 def against_stock(winner: CandidateReport, stock: CandidateReport,
-                  margin: float = NO_WORSE_MARGIN) -> dict:
+                  margin: float | None = NO_WORSE_MARGIN) -> dict:
     """The issue's check on the configured robot (robot 0, the same noise seeds).
+
+    Args:
+        winner: The optimized gains' report.
+        stock: The stock gains'.
+        margin: The stated margin (the study's ``no_worse_margin``; None, when the study did
+            not enforce it, is judged at `NO_WORSE_MARGIN`).
 
     Returns:
         ``larger_push`` (the winner catches a larger push than the stock gains, forward and
-        backward, by the envelope's bisection), the pushes, ``worse`` (scenario -> how much
-        more the winner costs there, for those above ``margin``) and ``differences`` (every
-        scenario's winner-minus-stock cost).
+        backward, by the envelope's bisection), the pushes, ``ladder_caught_n`` (the largest
+        rung each catches on robot 0), ``worse`` (scenario -> how much more the winner costs
+        there, for those above ``margin``), ``differences`` (every scenario's
+        winner-minus-stock cost) and ``passed`` (a larger push both ways and nothing worse).
     """
+    margin = NO_WORSE_MARGIN if margin is None else margin
     differences = {name: winner.breakdown["scenarios"][name]["per_robot"][0]
                    - stock.breakdown["scenarios"][name]["per_robot"][0]
                    for name in winner.breakdown["scenarios"]}
     pushes = {"forward": (winner.largest_push_forward_n, stock.largest_push_forward_n),
               "backward": (winner.largest_push_backward_n, stock.largest_push_backward_n)}
     larger = all(w is not None and s is not None and w > s for w, s in pushes.values())
-    return {"larger_push": larger, "pushes_n": pushes, "margin": margin,
-            "differences": differences,
-            "worse": {k: v for k, v in differences.items() if v > margin}}
+    worse = {k: v for k, v in differences.items() if v > margin}
+    ladder = (winner.breakdown["largest_ladder_push_caught_n"][0],
+              stock.breakdown["largest_ladder_push_caught_n"][0])
+    return {"larger_push": larger, "pushes_n": pushes, "ladder_caught_n": ladder,
+            "margin": margin, "differences": differences, "worse": worse,
+            "passed": larger and not worse}
 
 
 @dataclass
@@ -677,8 +747,11 @@ def outcome_json(outcome: TumblerStudyOutcome) -> dict:
     return study_json(
         outcome.study, outcome.settings, outcome.reports, outcome.out_dir,
         after_best={"stock_is_best": outcome.study.best.origin == "warm start: stock"},
-        at_end={"against_stock": against_stock(outcome.report("optimized"),
-                                               outcome.report("stock"))})
+        at_end={"no_worse_margin_enforced": outcome.settings.no_worse_margin,
+                "stock_reference_cost": (outcome.study.reference or {}).get("cost"),
+                "against_stock": against_stock(outcome.report("optimized"),
+                                               outcome.report("stock"),
+                                               outcome.settings.no_worse_margin)})
 
 
 def format_outcome(outcome: TumblerStudyOutcome) -> str:
@@ -686,9 +759,16 @@ def format_outcome(outcome: TumblerStudyOutcome) -> str:
     study, reports = outcome.study, outcome.reports
     best = study.best
     rejected = sum(not r.feasible for r in study.records)
+    violating = sum(r.feasible and not r.meets_constraints for r in study.records)
+    margin = outcome.settings.no_worse_margin
     lines = [f"tune optimize: {len(study.records)} trials ({rejected} rejected by the margin "
-             f"floor, not simulated); best: trial {best.index} ({best.origin}), cost "
-             f"{best.cost:.4f}"]
+             f"floor, not simulated"
+             + (f"; {violating} simulated but short of the check against the stock gains"
+                if margin is not None else "")
+             + f"); best: trial {best.index} ({best.origin}), cost {best.cost:.4f}"]
+    if margin is not None:
+        lines.append(f"  enforced: on the configured robot, a larger push caught on the ladder "
+                     f"and no scenario worse than the stock gains by more than {margin:g}")
     if best.origin == "warm start: stock":
         lines.append("  the stock gains are the best this study found for its objective")
     names = [r.name for r in reports]
@@ -716,12 +796,14 @@ def format_outcome(outcome: TumblerStudyOutcome) -> str:
     row("largest push back (N x 0.1 s)", [r.largest_push_backward_n for r in reports])
     if reports[0].campaign:
         row("campaign pass rate", [r.campaign.get("pass_rate") for r in reports])
-    check = against_stock(outcome.report("optimized"), outcome.report("stock"))
+    check = against_stock(outcome.report("optimized"), outcome.report("stock"), margin)
     forward, backward = check["pushes_n"]["forward"], check["pushes_n"]["backward"]
+    ladder = check["ladder_caught_n"]
     lines += ["", "against the stock gains on the configured robot (same seeds): largest push "
               f"{table_cell(forward[0])} / {table_cell(backward[0])} N forward / back against "
               f"{table_cell(forward[1])} / {table_cell(backward[1])} N ("
-              + ("larger" if check["larger_push"] else "not larger") + "); "
+              + ("larger" if check["larger_push"] else "not larger")
+              + f"; ladder {ladder[0]:g} against {ladder[1]:g} N); "
               + (f"worse by more than {check['margin']:g} on "
                  + ", ".join(f"{k} (+{v:.3f})" for k, v in check["worse"].items())
                  if check["worse"] else
@@ -729,6 +811,14 @@ def format_outcome(outcome: TumblerStudyOutcome) -> str:
                  + max(((k, v) for k, v in check["differences"].items()),
                        key=lambda kv: kv[1], default=("-", 0.0))[0]
                  + f" {max(check['differences'].values()):+.3f})")]
+    winner, stock = outcome.report("optimized"), outcome.report("stock")
+    lines += ["", f"{'configured robot, per scenario':<30}{'stock':>12}{'optimized':>12}"
+              f"{'difference':>12}  (margin {check['margin']:g})"]
+    for name, difference in check["differences"].items():
+        lines.append(f"  {name:<28}"
+                     f"{table_cell(stock.breakdown['scenarios'][name]['per_robot'][0]):>12}"
+                     f"{table_cell(winner.breakdown['scenarios'][name]['per_robot'][0]):>12}"
+                     f"{difference:>+12.3f}" + ("  worse" if name in check["worse"] else ""))
     lines += ["", f"winner's config: {outcome.out_dir / 'best' / 'config.yaml'} (botlab "
               "balance --config, botlab analyze --config)",
               f"history: {outcome.out_dir / 'history.png'}; trials: "
