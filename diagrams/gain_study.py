@@ -199,7 +199,7 @@ class TrialRecord:
 
     @property
     def meets_constraints(self) -> bool:
-        """Simulated, and every constraint at most 0 (true when the problem has none)."""
+        """Met the floor, and every constraint at most 0 (true when the problem has none)."""
         return self.feasible and self.violation == 0.0
 
 
@@ -499,6 +499,12 @@ def run_gain_study(problem: GainProblem, out_dir: str | Path, trials: int, seed:
                             breakdown, reference["breakdown"]).items()}
                 else:
                     cost = REJECTED_COST + verdict.shortfall
+                if constrained:
+                    # TPE counts a trial without constraints as meeting them: a rejected one
+                    # would rank before every simulated one that violates them, and the
+                    # search would crowd into the region the floor rejects. Its constraint is
+                    # its penalty, worse than any simulated candidate's violation.
+                    constraints["margin_floor"] = 0.0 if verdict.feasible else cost
                 if trial is None:
                     study.add_trial(optuna.trial.create_trial(
                         params=params, distributions=distributions, value=float(cost),

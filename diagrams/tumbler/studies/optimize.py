@@ -19,8 +19,12 @@ the cascade's gains. Each candidate is judged in two steps:
    with its own MPU6050 noise seed, the same for every candidate:
 
    - ``release``: let go at 8 deg (a robot set down leaning), 4 s;
-   - ``push_<F>N``: a ladder of pushes at the CoM, at 1 s for 0.1 s, of 2 to 4.5 N (the stock
-     gains catch up to 3.7 N on the kit: the last two rungs are beyond them), 4 s each;
+   - ``push_<F>N``: a ladder of pushes at the CoM, at 1 s for 0.1 s, of 2, 3, 3.25, 3.375 and
+     3.5 N, 4 s each. On the configured robot (the kit motor, 2.18 ms latency) the stock gains
+     catch 3.25 N and fall at 3.375; of 291 random candidates that met the floor, 21 caught
+     3.375 N (quick runs) and none of 183 caught 3.5 N. So the ladder is fine where the limit
+     is: the rung above the stock gains' is within reach, the top one beyond it (the sampled
+     robots differ: a light one catches 3.5 N with the stock gains);
    - ``drive_turn``: forward (``f``) at 0.5 s, turn in place (``l``) at 3.5 s, stop (``s``)
      at 5.5 s, 6.5 s.
 
@@ -182,7 +186,9 @@ class TuningObjective:
 
     release_tilt_deg: float = 8.0
     release_sec: float = 5.0
-    push_forces_n: list = field(default_factory=lambda: [2.0, 3.0, 3.5, 4.0, 4.5])
+    # Re-centred on the kit motor's stock limit (3.25 N; it was 2 to 4.5 N on the datasheet
+    # motor, whose stock gains caught 3.625 N): see the module docstring.
+    push_forces_n: list = field(default_factory=lambda: [2.0, 3.0, 3.25, 3.375, 3.5])
     push_at_sec: float = 1.0
     push_duration_sec: float = 0.1
     # At the CoM (urdf/tumbler.urdf), as `botlab balance --push`.
@@ -223,11 +229,11 @@ class TuningObjective:
 def quick_objective() -> TuningObjective:
     """Short scenarios on the configured robot alone (``--quick``, the tests, the notebook).
 
-    Two rungs: one the stock gains catch (3 N) and the next rung of the default ladder (3.5 N),
-    which they do not on the kit motor (they catch 3.25 N at the CoM), so that the check
+    Two rungs: the largest the stock gains catch on the kit motor (3.25 N) and the next rung of
+    the default ladder (3.375 N), which they do not and some candidates do, so that the check
     against the stock gains has a larger push to ask for.
     """
-    return TuningObjective(release_sec=2.0, push_forces_n=[3.0, 3.5], push_run_sec=2.5,
+    return TuningObjective(release_sec=2.0, push_forces_n=[3.25, 3.375], push_run_sec=2.5,
                            drive_turn_at_sec=2.5, drive_stop_at_sec=3.5, drive_sec=4.0,
                            robots=0)
 
