@@ -69,11 +69,15 @@ class GainStudyError(ValueError):
 
 
 class NoFeasibleCandidate(GainStudyError):
-    """No candidate met the margin floor; ``closest`` is the one that came nearest."""
+    """No candidate met the margin floor; ``closest`` is the one that came nearest.
 
-    def __init__(self, message: str, closest: "TrialRecord | None"):
+    ``result`` is the finished study (`StudyResult`), whose files are written.
+    """
+
+    def __init__(self, message: str, closest: "TrialRecord | None", result=None):
         super().__init__(message)
         self.closest = closest
+        self.result = result
 
 
 class NoCandidateMeetsConstraints(NoFeasibleCandidate):
@@ -528,9 +532,9 @@ def run_gain_study(problem: GainProblem, out_dir: str | Path, trials: int, seed:
         if result.closest is not None:
             raise NoCandidateMeetsConstraints(
                 _no_constrained_message(records, result.closest, problem),
-                result.closest)
+                result.closest, result)
         closest = min(records, key=lambda r: (r.shortfall, r.index)) if records else None
-        raise NoFeasibleCandidate(_no_feasible_message(len(records), closest), closest)
+        raise NoFeasibleCandidate(_no_feasible_message(len(records), closest), closest, result)
     return result
 
 

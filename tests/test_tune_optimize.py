@@ -3,7 +3,8 @@
 Every study here is real: the lifted model's floor, the 3-D diagram on a Dask LocalCluster,
 Optuna's SQLite storage. The studies are small (two gains, the quick objective: four short
 runs of the configured robot per candidate). The killed study runs in its own process group,
-which the test kills whole.
+which the test kills whole. The check against the stock gains is enforced in every study
+here but the sketch export's, with `QUICK_MARGIN` (see there).
 """
 
 import contextlib
@@ -33,11 +34,13 @@ from botlab.diagrams.tumbler.studies.optimize import (
     TUNABLE,
     MarginFloor,
     TumblerStudySettings,
+    against_stock,
     combine,
     largest_push,
     optimize_tumbler,
     quick_objective,
     run_cost,
+    stock_constraints,
     tumbler_problem,
 )
 from botlab.systems.config import load_config
@@ -47,6 +50,17 @@ REPO = Path(__file__).resolve().parents[1]
 # The winner of the full default study (`botlab tune optimize`, seed 0, 100 trials; README).
 DEFAULT_STUDY_WINNER = {"kp_balance": 64.04473679819577, "kd_balance": 1.5634726673619592,
                         "kp_speed": 10.40217272621379, "ki_speed": 0.27103196947164104}
+# Two candidates found by a random search over kp/kd balance (stock speed gains) that catch
+# the quick ladder's 3.375 N on the configured robot, which the stock gains do not. Quick runs:
+# "cheaper" costs 2.20 and its 2 s release costs 1.08 more than the stock gains'; "catcher"
+# costs 2.28 and its release 0.82 more. Warm starts of the small studies, so that they have a
+# candidate that meets the check (TPE then searches around them).
+CHEAPER = {"kp_balance": 100.5, "kd_balance": 1.118}
+CATCHER = {"kp_balance": 80.0, "kd_balance": 1.0}
+# The margin of the check in the quick studies: a 2 s release has not settled for the stiffer
+# gains that catch 3.375 N (the default study's 0.1 is for its 5 s release); 1.0 lets CATCHER
+# meet the check and not CHEAPER, so the winner is not the least cost.
+QUICK_MARGIN = 1.0
 # The kill-and-resume study: big enough to be killed part-way, small enough for the suite.
 RESUME_TRIALS = 14
 RESUME_SEED = 5
@@ -56,16 +70,16 @@ def small_settings(trials: int, seed: int = 0, **changes) -> TumblerStudySetting
     """Two gains, the quick objective, four simulations per candidate."""
     settings = TumblerStudySettings(
         gains=choose_ranges(["kp_balance", "kd_balance"], None, TUNABLE), trials=trials,
-        seed=seed, objective=quick_objective(), campaign_runs=4, startup_trials=5)
+        seed=seed, objective=quick_objective(), campaign_runs=4, startup_trials=5,
+        no_worse_margin=QUICK_MARGIN, warm_starts=[("cheaper", CHEAPER), ("catcher", CATCHER)])
     return dataclasses.replace(settings, **changes)
 
 
 def run_small_study(out: str, workers: int = 1, client=None):
     """The kill-and-resume study (also run in a child process by the test)."""
     settings = small_settings(RESUME_TRIALS, RESUME_SEED)
-    problem = tumbler_problem(TumblerConfig(), settings)
-    return run_gain_study(problem, out, settings.trials, seed=settings.seed, client=client,
-                          workers=workers, progress=False)
+    return run_gain_study(tumbler_problem(TumblerConfig(), settings), out, settings.trials,
+                          seed=settings.seed, client=client, workers=workers, progress=False)
 
 
 @pytest.fixture(scope="module")
@@ -87,6 +101,7 @@ def client():
     (["--range", "kd_turn=0.1:1"], ["not among the searched gains", "--gains"]),
     (["--range", "kp_balance"], ["NAME=LOW:HIGH"]),
     (["--trials", "0"], ["--trials"]),
+    (["--no-worse-margin", "0.2", "--no-stock-check"], ["contradict"]),
 ])
 def test_bad_input_is_one_clear_line(argv, words, tmp_path, capsys):
     status = main(["tune", "optimize", "--quick", "--out", str(tmp_path / "study"), *argv])
@@ -118,6 +133,58 @@ def test_a_floor_no_candidate_meets_reports_the_closest(tmp_path, capsys):
     assert stock.shortfall == pytest.approx((40 - 11.21) + (40 - 9.04), abs=0.1)
     # Nothing was simulated: a rejected candidate has no cost breakdown.
     assert all(not r.breakdown for r in records)
+
+
+def test_a_check_no_candidate_meets_names_the_closest(tmp_path, capfd):
+    # One trial: the stock gains, which cannot catch a larger push than themselves.
+    out = tmp_path / "study"
+    status = main(["tune", "optimize", "--quick", "--trials", "1", "--gains",
+                   "kp_balance,kd_balance", "--campaign-runs", "0", "--out", str(out)])
+    err = capfd.readouterr().err.strip().splitlines()[-1]
+    assert status == 2
+    assert ("no candidate of 1 (1 met the margin floor and were simulated) met the "
+            "constraints against the stock gains") in err
+    assert "no scenario worse by more than 0.1" in err
+    assert "the closest was trial 0 (kp_balance 55, kd_balance 0.75)" in err
+    # It catches 3.25 N of the quick ladder; the rung above is 3.375 N.
+    assert "violating larger_push +0.125 (total 0.125)" in err
+    (record,) = read_study(out)
+    assert record.feasible and not record.meets_constraints
+    assert (out / "trials.csv").read_text().splitlines()[0].endswith(
+        "meets_constraints,violation,larger_push,margin_floor,no_worse:drive_turn,"
+        "no_worse:push_3.25N,no_worse:push_3.375N,no_worse:release")
+
+
+def test_the_check_against_the_stock_gains_as_constraints():
+    objective = quick_objective()
+    fair = {"passed": True, "settle_s": 1.0, "overshoot_deg": 1.0, "distance_m": 0.1,
+            "saturated_s": 0.0, "peak_pitch_deg": 6.0, "speed_error": 0.05, "rise_s": 1.0,
+            "stop_s": 1.0, "turn_rate_error": 0.1}
+    fell = {"passed": False}
+    stock_runs = {"release/0": fair, "push_3.25N/0": fair, "push_3.375N/0": fell,
+                  "drive_turn/0": fair}
+    _, stock = combine(objective, stock_runs)
+    # Catches the next rung, the release 0.25 + 0.25 worse (1 s more settling, 1.25 deg more
+    # overshoot), the drive the same.
+    slower = {**fair, "settle_s": 2.0, "overshoot_deg": 2.25}
+    _, candidate = combine(objective, {**stock_runs, "push_3.375N/0": fair,
+                                       "release/0": slower})
+    values = stock_constraints(candidate, stock, 0.1, objective.push_forces_n)
+    assert values["larger_push"] == pytest.approx(0.0)
+    assert values["no_worse:release"] == pytest.approx(0.5 - 0.1)
+    assert values["no_worse:push_3.25N"] == pytest.approx(-0.1)
+    assert values["no_worse:drive_turn"] == pytest.approx(-0.1)
+    # Falling where the stock gains fell costs the same; catching it is 10 and more better.
+    assert values["no_worse:push_3.375N"] < -10.0
+    assert stock_constraints(candidate, stock, 0.5, objective.push_forces_n)[
+        "no_worse:release"] == pytest.approx(0.0)
+    # The stock gains against themselves: every scenario the margin under, no larger push.
+    itself = stock_constraints(stock, stock, 0.1, objective.push_forces_n)
+    assert itself["larger_push"] == pytest.approx(0.125)
+    # A stock robot that catches the whole ladder leaves no larger push to ask for.
+    _, strong = combine(objective, {**stock_runs, "push_3.375N/0": fair})
+    assert stock_constraints(strong, strong, 0.1, objective.push_forces_n)[
+        "larger_push"] == pytest.approx(1.0)
 
 
 def test_the_gain_names_the_firmware_has():
@@ -203,6 +270,54 @@ def test_a_small_study_starts_at_the_stock_gains_and_does_not_end_worse(small_st
     assert campaign["runs"] == 4 and 0.0 <= campaign["pass_rate"] <= 1.0
 
 
+def test_the_small_studys_winner_meets_the_check_against_the_stock_gains(small_study):
+    import optuna
+
+    study = small_study.study
+    stock, cheaper, catcher = study.records[:3]
+    assert (cheaper.origin, catcher.origin) == ("warm start: cheaper", "warm start: catcher")
+    # The stock gains were simulated once, as the reference, and trial 0 is that run.
+    reference = study.reference
+    assert reference["name"] == "stock" and reference["params"] == stock.params
+    assert reference["cost"] == stock.cost and reference["breakdown"] == stock.breakdown
+    ladder = small_study.settings.objective.push_forces_n
+    for record in study.records:
+        if record.feasible:
+            expected = stock_constraints(record.breakdown, reference["breakdown"],
+                                         QUICK_MARGIN, ladder)
+            assert record.constraints == {**expected, "margin_floor": 0.0}
+        else:
+            # A rejected candidate's constraint is its penalty: TPE ranks it last.
+            assert record.constraints == {"margin_floor": record.cost}
+    assert stock.constraints["larger_push"] == pytest.approx(0.125)
+    assert not stock.meets_constraints
+    # CHEAPER costs less than CATCHER, but its release is worse than the stock gains' by more
+    # than the margin: it is not the winner.
+    assert cheaper.cost < catcher.cost
+    assert [k for k, v in cheaper.constraints.items() if v > 0.0] == ["no_worse:release"]
+    assert catcher.meets_constraints
+    best = study.best
+    assert best.meets_constraints and best.cost <= catcher.cost and best.index != 1
+    assert all(not r.meets_constraints for r in study.records if r.cost < best.cost)
+    # Optuna's storage holds the same constraints, where TPE reads them.
+    stored = optuna.load_study(study_name="botlab-gain-study",
+                               storage=f"sqlite:///{small_study.out_dir / 'study.db'}")
+    by_index = {t.user_attrs["index"]: t for t in stored.get_trials()}
+    for record in study.records:
+        assert by_index[record.index].constraints == record.constraints
+    # The comparison re-simulates both on the same seeds: the check holds there too, on the
+    # configured robot, scenario by scenario.
+    check = against_stock(small_study.report("optimized"), small_study.report("stock"),
+                          QUICK_MARGIN)
+    assert not check["worse"]
+    assert check["ladder_caught_n"] == (3.375, 3.25)
+    summary = json.loads((small_study.out_dir / "comparison.json").read_text())
+    assert summary["no_worse_margin_enforced"] == QUICK_MARGIN
+    assert summary["best_constraints"] == best.constraints
+    assert "enforced: on the configured robot" in (small_study.out_dir
+                                                   / "comparison.txt").read_text()
+
+
 def test_the_winners_config_reruns_and_meets_the_floor_in_analyze(small_study, capsys):
     path = small_study.out_dir / "best" / "config.yaml"
     config = load_config(TumblerConfig, filename=path)
@@ -274,6 +389,12 @@ def test_a_killed_study_resumes_redoes_no_finished_trial_and_matches_two_workers
     assert 5 <= len(before) < RESUME_TRIALS, "the study was not killed part-way"
 
     resumed = run_small_study(str(out), workers=1)
+    # The stock reference was kept in the storage: the resumed study simulates only its own
+    # trials (four runs each), not the reference again.
+    assert resumed.reference == reference.reference
+    evaluated = set(resumed.evaluated)
+    assert resumed.simulations == 4 * sum(r.feasible for r in resumed.records
+                                          if r.index in evaluated)
     finished = {r.index for r in before}
     assert finished.isdisjoint(resumed.evaluated)
     assert set(resumed.evaluated) == set(range(RESUME_TRIALS)) - finished
@@ -286,6 +407,7 @@ def test_a_killed_study_resumes_redoes_no_finished_trial_and_matches_two_workers
         assert mine.params == theirs.params
         assert mine.cost == theirs.cost
         assert mine.feasible == theirs.feasible
+        assert mine.constraints == theirs.constraints
     # A different study in the same folder is refused.
     settings = small_settings(RESUME_TRIALS, RESUME_SEED + 1)
     with pytest.raises(GainStudyError, match="seed"):
@@ -299,8 +421,8 @@ def test_export_sketch_writes_the_winners_gains_into_a_copy_of_the_sketch(tmp_pa
     out = tmp_path / "study"
     status = main(["tune", "optimize", "--quick", "--trials", "3", "--gains",
                    "kp_balance,kd_balance", "--campaign-runs", "0", "--no-baselines",
-                   "--export-sketch", str(SKETCH_DIR / "botlab_balance"), "--out", str(out),
-                   "--json"])
+                   "--no-stock-check", "--export-sketch", str(SKETCH_DIR / "botlab_balance"),
+                   "--out", str(out), "--json"])
     assert status == 0
     report = json.loads(capsys.readouterr().out)
     best = report["best_gains"]

@@ -496,6 +496,8 @@ class TumblerStudySettings:
     startup_trials: int = 10
     # The check against the stock gains as constraints (`stock_constraints`); None: off.
     no_worse_margin: float | None = NO_WORSE_MARGIN
+    # More gain sets to try first, after the stock gains: [(name, {gain: value})].
+    warm_starts: list = field(default_factory=list)
 
 
 def stock_constraints(breakdown: dict, stock: dict, margin: float, ladder: list) -> dict:
@@ -549,6 +551,8 @@ def tumbler_problem(config: TumblerConfig, settings: TumblerStudySettings,
                 "floor": dataclasses.asdict(settings.floor),
                 "base_config": base_yaml}
     stock = {g.name: getattr(config.gains, g.name) for g in settings.gains}
+    if settings.warm_starts:
+        identity["warm_starts"] = [[name, dict(params)] for name, params in settings.warm_starts]
     margin = settings.no_worse_margin
     constraints = {}
     if margin is not None:
@@ -563,7 +567,8 @@ def tumbler_problem(config: TumblerConfig, settings: TumblerStudySettings,
     return GainProblem(name="tumbler", space=list(settings.gains), check=check, tasks=tasks,
                        task_function=simulate_task, common=common,
                        combine=lambda params, results: combine(objective, results),
-                       identity=identity, warm_starts=[("stock", stock)],
+                       identity=identity,
+                       warm_starts=[("stock", stock), *settings.warm_starts],
                        startup_trials=settings.startup_trials, **constraints)
 
 
