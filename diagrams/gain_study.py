@@ -263,10 +263,16 @@ class StudyResult:
 
     @property
     def closest(self) -> TrialRecord | None:
-        """The simulated trial of least constraint violation (then cost, then index)."""
+        """The simulated trial of least constraint violation (then cost, then index).
+
+        Other than the reference's own gains, when others were simulated: the reference
+        cannot do better than itself, and is what the closest is compared with.
+        """
         simulated = [r for r in self.records if r.feasible]
-        return (min(simulated, key=lambda r: (r.violation, r.cost, r.index)) if simulated
-                else None)
+        others = [r for r in simulated
+                  if self.reference is None or r.params != self.reference["params"]]
+        pool = others or simulated
+        return min(pool, key=lambda r: (r.violation, r.cost, r.index)) if pool else None
 
 
 def _quiet_optuna():
@@ -650,7 +656,8 @@ def finite_or_none(value):
 
 
 def study_json(study: StudyResult, settings, reports: list, out_dir: Path,
-               after_best: dict | None = None, at_end: dict | None = None) -> dict:
+               after_best: dict | None = None, at_end: dict | None = None,
+               winner: TrialRecord | None = None) -> dict:
     """A study and its comparison, JSON-ready: what both robots' optimizers report.
 
     Args:
@@ -660,8 +667,10 @@ def study_json(study: StudyResult, settings, reports: list, out_dir: Path,
         out_dir: The study's folder (its best config, history and trials files).
         after_best: Keys that follow the best trial's (a robot's own verdict on it).
         at_end: Keys that follow the files.
+        winner: The trial reported as the winner (default ``study.best``; the closest when
+            none met the constraints).
     """
-    best = study.best
+    best = winner or study.best
     summary = {
         "trials": len(study.records),
         "evaluated_this_session": study.evaluated,

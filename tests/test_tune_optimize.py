@@ -139,9 +139,16 @@ def test_a_check_no_candidate_meets_names_the_closest(tmp_path, capfd):
     # One trial: the stock gains, which cannot catch a larger push than themselves.
     out = tmp_path / "study"
     status = main(["tune", "optimize", "--quick", "--trials", "1", "--gains",
-                   "kp_balance,kd_balance", "--campaign-runs", "0", "--out", str(out)])
-    err = capfd.readouterr().err.strip().splitlines()[-1]
+                   "kp_balance,kd_balance", "--campaign-runs", "0", "--no-baselines",
+                   "--out", str(out)])
+    captured = capfd.readouterr()
+    err = captured.err.strip().splitlines()[-1]
     assert status == 2
+    # The closest is compared (here the stock gains with themselves) and said to be short.
+    assert "NO CANDIDATE MET THE CHECK: compared is the closest, trial 0" in captured.out
+    summary = json.loads((out / "comparison.json").read_text())
+    assert summary["meets_check"] is False and summary["check_unmet"] == err.split(
+        "error: ", 1)[1]
     assert ("no candidate of 1 (1 met the margin floor and were simulated) met the "
             "constraints against the stock gains") in err
     assert "no scenario worse by more than 0.1" in err

@@ -63,7 +63,11 @@ def add_arguments(parser) -> None:
 
 def run_optimize(args, config) -> int:
     """``botlab tune optimize`` on a loaded robot configuration; returns the exit status."""
-    from botlab.diagrams.gain_study import GainStudyError, choose_ranges
+    from botlab.diagrams.gain_study import (
+        GainStudyError,
+        NoCandidateMeetsConstraints,
+        choose_ranges,
+    )
     from botlab.diagrams.tumbler.studies.optimize import (
         DEFAULT_GAINS,
         NO_WORSE_MARGIN,
@@ -103,9 +107,17 @@ def run_optimize(args, config) -> int:
                                     batch=args.batch, floor=floor, objective=objective,
                                     campaign_runs=campaign_runs, no_worse_margin=margin)
     out = Path(args.out) if args.out is not None else DEFAULT_OUT / "tune" / "optimize"
-    outcome = optimize_tumbler(config, settings, out, scheduler=args.scheduler,
-                               workers=args.workers, progress=not args.json,
-                               baselines=not args.no_baselines)
+    try:
+        outcome = optimize_tumbler(config, settings, out, scheduler=args.scheduler,
+                                   workers=args.workers, progress=not args.json,
+                                   baselines=not args.no_baselines)
+    except NoCandidateMeetsConstraints as error:
+        # The closest candidate's comparison, then the one-line message (exit 2); no sketch
+        # is exported for gains that did not pass the check.
+        report = outcome_json(error.outcome)
+        print(json.dumps(report, indent=2) if args.json else format_outcome(error.outcome))
+        print(f"wrote {out}/", file=sys.stderr)
+        raise
     report = outcome_json(outcome)
     edits, sketch = [], None
     if getattr(args, "export_sketch", None) is not None:

@@ -86,7 +86,9 @@ from botlab.diagrams.dask_pool import TaskPool
 from botlab.diagrams.gain_study import (
     GainProblem,
     GainRange,
+    NoCandidateMeetsConstraints,
     StudyResult,
+    TrialRecord,
     Verdict,
     lazy_client,
     run_gain_study,
@@ -619,20 +621,26 @@ def largest_push(config: TumblerConfig, client, seed: int, height_m: float) -> t
 
 def compare(config: TumblerConfig, settings: TumblerStudySettings, study: StudyResult,
             problem: GainProblem, client, out: Path, loop: FirmwareLoop,
-            progress: bool = True, baselines: bool = True) -> list[CandidateReport]:
-    """The winner beside the stock, ZN and recipe gains: cost, margins, push, campaign."""
+            progress: bool = True, baselines: bool = True,
+            winner: TrialRecord | None = None) -> list[CandidateReport]:
+    """The winner beside the stock, ZN and recipe gains: cost, margins, push, campaign.
+
+    ``winner`` is the trial compared as "optimized" (default ``study.best``).
+    """
     full = {"stock": dataclasses.asdict(config.gains)}
     if baselines:
         zn = ziegler_nichols(config, simulate=False, loop=loop).from_linear.gains
         full["zn"] = dataclasses.asdict(zn)
         full["recipe"] = dataclasses.asdict(tune_recipe(config, loop=loop).gains)
-    best = study.best
+    best = winner or study.best
     full["optimized"] = {**dataclasses.asdict(config.gains), **best.params}
     tuned = {"kp_balance", "kd_balance", "kp_speed", "ki_speed", "kd_turn"}
     candidates = {name: {k: v for k, v in gains.items() if k in tuned}
                   for name, gains in full.items()}
     costs = evaluate_candidates(problem, candidates, client)
     reports = []
+    # Equal gains (the stock gains as the winner) are bisected and campaigned once.
+    pushed, campaigned = {}, {}
     for name in candidates:
         gains = dataclasses.replace(config.gains, **{k: full[name][k] for k in full[name]})
         robot_config = dataclasses.replace(config, gains=gains)
@@ -641,17 +649,21 @@ def compare(config: TumblerConfig, settings: TumblerStudySettings, study: StudyR
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / "config.yaml"
         dump_config(robot_config, path)
-        forward, backward = largest_push(robot_config, client, settings.seed,
-                                         settings.objective.push_height_m)
-        campaign = {}
-        if settings.campaign_runs > 0:
+        key = tuple(sorted(dataclasses.asdict(gains).items()))
+        if key not in pushed:
+            pushed[key] = largest_push(robot_config, client, settings.seed,
+                                       settings.objective.push_height_m)
+        forward, backward = pushed[key]
+        if settings.campaign_runs > 0 and key not in campaigned:
             result = run_campaign(settings.campaign_runs, vary=campaign_vary(),
                                   seed=settings.seed, out_dir=out / "campaign" / name,
                                   client=client, base_config=robot_config, progress=progress)
             summary = result.summary
-            campaign = {"runs": summary["runs"], "passed": summary["passed"],
-                        "completed": summary["completed"], "pass_rate": summary["pass_rate"],
-                        "pass_rate_ci95": summary["pass_rate_ci95"]}
+            campaigned[key] = {"runs": summary["runs"], "passed": summary["passed"],
+                               "completed": summary["completed"],
+                               "pass_rate": summary["pass_rate"],
+                               "pass_rate_ci95": summary["pass_rate_ci95"]}
+        campaign = dict(campaigned.get(key, {}))
         cost, breakdown = costs[name]
         reports.append(CandidateReport(
             name=name, gains={k: getattr(gains, k) for k in sorted(tuned)}, cost=cost,
@@ -701,6 +713,15 @@ class TumblerStudyOutcome:
     reports: list[CandidateReport]
     out_dir: Path
     settings: TumblerStudySettings
+    # The trial compared as "optimized": the study's best, or, when no candidate met the check
+    # against the stock gains, the one that came closest.
+    winner: TrialRecord | None = None
+    # Why there is no best (the study's message), or "".
+    unmet: str = ""
+
+    def __post_init__(self):
+        if self.winner is None:
+            self.winner = self.study.best
 
     def report(self, name: str) -> CandidateReport:
         """The named candidate's report ("optimized", "stock", "zn", "recipe")."""
@@ -728,24 +749,36 @@ def optimize_tumbler(config: TumblerConfig | None = None,
     Raises:
         GainStudyError: Bad settings, another study in ``out_dir``, or no candidate met the
             floor (`NoFeasibleCandidate`, with the closest one).
+        NoCandidateMeetsConstraints: Candidates met the floor, none the check against the
+            stock gains. The closest is compared as "optimized" first and every file is
+            written; the error's ``outcome`` is the `TumblerStudyOutcome`.
     """
     config = config or TumblerConfig()
     settings = settings or TumblerStudySettings()
     out = Path(out_dir)
     loop = firmware_loop(config)
     problem = tumbler_problem(config, settings, loop)
+    unmet = None
     with lazy_client(client, scheduler, workers) as session:
-        study = run_gain_study(problem, out, settings.trials, seed=settings.seed,
-                               batch=settings.batch, client=session, progress=progress)
+        try:
+            study = run_gain_study(problem, out, settings.trials, seed=settings.seed,
+                                   batch=settings.batch, client=session, progress=progress)
+        except NoCandidateMeetsConstraints as error:
+            study, unmet = error.result, error
+        winner = study.best or study.closest
         if progress:
             print("comparing the winner with the stock" + (", ZN and recipe" if baselines
                                                            else "") + " gains ...",
                   file=sys.stderr, flush=True)
         reports = compare(config, settings, study, problem, session(), out, loop,
-                          progress=False, baselines=baselines)
-    outcome = TumblerStudyOutcome(study=study, reports=reports, out_dir=out, settings=settings)
+                          progress=False, baselines=baselines, winner=winner)
+    outcome = TumblerStudyOutcome(study=study, reports=reports, out_dir=out, settings=settings,
+                                  winner=winner, unmet=str(unmet or ""))
     (out / "comparison.json").write_text(json.dumps(outcome_json(outcome), indent=2) + "\n")
     (out / "comparison.txt").write_text(format_outcome(outcome) + "\n")
+    if unmet is not None:
+        unmet.outcome = outcome
+        raise unmet
     return outcome
 
 
@@ -757,7 +790,10 @@ def outcome_json(outcome: TumblerStudyOutcome) -> dict:
     """The study and its comparison, JSON-ready."""
     return study_json(
         outcome.study, outcome.settings, outcome.reports, outcome.out_dir,
-        after_best={"stock_is_best": outcome.study.best.origin == "warm start: stock"},
+        winner=outcome.winner,
+        after_best={"stock_is_best": outcome.winner.origin == "warm start: stock",
+                    "meets_check": outcome.winner.meets_constraints,
+                    "check_unmet": outcome.unmet or None},
         at_end={"no_worse_margin_enforced": outcome.settings.no_worse_margin,
                 "stock_reference_cost": (outcome.study.reference or {}).get("cost"),
                 "against_stock": against_stock(outcome.report("optimized"),
@@ -768,7 +804,7 @@ def outcome_json(outcome: TumblerStudyOutcome) -> dict:
 def format_outcome(outcome: TumblerStudyOutcome) -> str:
     """The study and the comparison as text."""
     study, reports = outcome.study, outcome.reports
-    best = study.best
+    best = outcome.winner
     rejected = sum(not r.feasible for r in study.records)
     violating = sum(r.feasible and not r.meets_constraints for r in study.records)
     margin = outcome.settings.no_worse_margin
@@ -776,11 +812,14 @@ def format_outcome(outcome: TumblerStudyOutcome) -> str:
              f"floor, not simulated"
              + (f"; {violating} simulated but short of the check against the stock gains"
                 if margin is not None else "")
-             + f"); best: trial {best.index} ({best.origin}), cost {best.cost:.4f}"]
+             + (f"); best: trial {best.index} ({best.origin}), cost {best.cost:.4f}"
+                if not outcome.unmet else
+                f"); NO CANDIDATE MET THE CHECK: compared is the closest, trial {best.index} "
+                f"({best.origin}), cost {best.cost:.4f}, violation {best.violation:.3g}")]
     if margin is not None:
         lines.append(f"  enforced: on the configured robot, a larger push caught on the ladder "
                      f"and no scenario worse than the stock gains by more than {margin:g}")
-    if best.origin == "warm start: stock":
+    if best.origin == "warm start: stock" and not outcome.unmet:
         lines.append("  the stock gains are the best this study found for its objective")
     names = [r.name for r in reports]
     width = 12
