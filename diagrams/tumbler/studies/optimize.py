@@ -408,13 +408,19 @@ def combine(objective: TuningObjective, results: dict) -> tuple[float, dict]:
     scenarios = objective.scenarios()
     robots = objective.robots + 1
     breakdown, total, weight_sum = {}, 0.0, 0.0
+    limit = objective.terms.remote_failed_error
     for name, (_, weight) in scenarios.items():
         costs, parts_sum, failed = [], {}, 0
-        raw = {}
+        raw, misses = {}, []
         for k in range(robots):
             metrics = results.get(f"{name}/{k}")
             cost, parts = run_cost(scenario_kind(name), metrics, objective)
             costs.append(cost)
+            # How far a drive that did not follow the remote was off, beyond the limit, as a
+            # fraction of it (0 for any other run): what `stock_constraints` grades it by.
+            misses.append(max(0.0, max(metrics.get("speed_error", 0.0),
+                                       metrics.get("turn_rate_error", 0.0)) / limit - 1.0)
+                          if metrics is not None and metrics.get("remote_failed") else 0.0)
             failed += "failed" in parts
             for key, value in parts.items():
                 parts_sum[key] = parts_sum.get(key, 0.0) + value / robots
@@ -424,7 +430,7 @@ def combine(objective: TuningObjective, results: dict) -> tuple[float, dict]:
                         raw.setdefault(key, []).append(value)
         mean = float(np.mean(costs))
         breakdown[name] = {"cost": mean, "weight": weight, "terms": parts_sum, "failed": failed,
-                           "robots": robots, "per_robot": costs,
+                           "robots": robots, "per_robot": costs, "remote_miss_per_robot": misses,
                            "mean": {key: float(np.mean(v)) for key, v in raw.items()}}
         total += weight * mean
         weight_sum += weight
@@ -509,7 +515,13 @@ def stock_constraints(breakdown: dict, stock: dict, margin: float, ladder: list)
 
     - ``no_worse:<scenario>``: the candidate's cost on the scenario minus the stock gains',
       minus ``margin``, for every scenario of the objective (the push rungs too: falling where
-      the stock gains stand costs 10 or more);
+      the stock gains stand costs 10 or more). A drive that did not follow the remote (its
+      speed or turn rate more than 50 % off) adds how far beyond that limit it was, as a
+      fraction of the limit. That changes no verdict (such a drive already costs 10 more than
+      a drive that followed) but grades the misses: every failed drive costs the same, and
+      without it the search saw a plateau of equal violations at a low ``ki_speed``, where
+      pushes are caught and the drive fails, and never climbed out of it (the first default
+      study, 100 trials);
     - ``larger_push``: the first rung of the ladder above the largest the stock gains catch,
       minus the largest the candidate catches (N): met when it catches that rung or a higher
       one. When the stock gains catch the whole ladder there is no larger push to ask for:
@@ -523,6 +535,7 @@ def stock_constraints(breakdown: dict, stock: dict, margin: float, ladder: list)
     """
     values = {f"no_worse:{name}": scenario["per_robot"][0]
               - stock["scenarios"][name]["per_robot"][0] - margin
+              + scenario.get("remote_miss_per_robot", [0.0])[0]
               for name, scenario in breakdown["scenarios"].items()}
     stock_caught = stock["largest_ladder_push_caught_n"][0]
     above = [float(f) for f in ladder if f > stock_caught]
@@ -559,6 +572,9 @@ def tumbler_problem(config: TumblerConfig, settings: TumblerStudySettings,
     constraints = {}
     if margin is not None:
         identity["no_worse_margin"] = margin
+        # The constraints' form (2: a failed drive's miss graded), so that a folder holding a
+        # study of another form is not resumed with these.
+        identity["no_worse_check"] = 2
         ladder = list(objective.push_forces_n)
         constraints = {
             "reference": ("stock", stock),
