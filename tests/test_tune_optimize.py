@@ -47,9 +47,10 @@ from botlab.systems.config import load_config
 from botlab.systems.tumbler.config import TumblerConfig
 
 REPO = Path(__file__).resolve().parents[1]
-# The winner of the full default study (`botlab tune optimize`, seed 0, 100 trials; README).
-DEFAULT_STUDY_WINNER = {"kp_balance": 64.04473679819577, "kd_balance": 1.5634726673619592,
-                        "kp_speed": 10.40217272621379, "ki_speed": 0.27103196947164104}
+# The winner of the full default study (`botlab tune optimize`, seed 0, 100 trials, the check
+# against the stock gains enforced; README): trial 67, the only one of 75 simulated that met it.
+DEFAULT_STUDY_WINNER = {"kp_balance": 50.50887688914858, "kd_balance": 1.4404814299258044,
+                        "kp_speed": 9.934860812366969, "ki_speed": 0.19584446537883365}
 # Two candidates found by a random search over kp/kd balance (stock speed gains) that catch
 # the quick ladder's 3.375 N on the configured robot, which the stock gains do not. Quick runs:
 # "cheaper" costs 2.20 and its 2 s release costs 1.08 more than the stock gains'; "catcher"

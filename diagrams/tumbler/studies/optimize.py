@@ -62,7 +62,8 @@ the best for this objective.
 After the search the winner is compared with the stock gains,
 Ziegler-Nichols (from the lifted model's Ku and Tu, `ziegler_nichols`) and the seed's recipe
 (`tune_recipe`) on the same scenarios and seeds: the cost broken down, the margins, the
-largest push caught forward and backward (the envelope's bisection at the CoM), and the pass
+largest push caught forward and backward (the envelope's bisection at the CoM, pushed when the
+objective's push scenarios push, 1 s after the release), and the pass
 rate of a campaign of sampled robots (the default vary without its gains, the same seed for
 each).
 
@@ -626,10 +627,19 @@ def evaluate_candidates(problem: GainProblem, candidates: dict, client) -> dict:
             for name in candidates}
 
 
-def largest_push(config: TumblerConfig, client, seed: int, height_m: float) -> tuple:
-    """The envelope's bisection, forward and backward at one height: (forward N, backward N)."""
+def largest_push(config: TumblerConfig, client, seed: int, height_m: float,
+                 at_sec: float = TuningObjective.push_at_sec,
+                 run_sec: float = TuningObjective.push_run_sec) -> tuple:
+    """The envelope's bisection, forward and backward at one height: (forward N, backward N).
+
+    The push comes when the objective's push scenarios have it (``at_sec``, 1 s after the
+    release, in runs of ``run_sec``), not at the envelope's default 0.5 s: the check against
+    the stock gains is about the objective's scenario. The instant matters at the limit: the
+    default study's winner catches 3.375 N both ways at 1 s and 3.25 N at 0.5 s, where the
+    stock gains catch 3.25 N at both.
+    """
     envelope = EnvelopeConfig(heights_m=[height_m], directions_deg=[0.0, 180.0], tilts_deg=[],
-                              seed=seed)
+                              seed=seed, push_at_sec=at_sec, run_sec=run_sec)
     rows = find_envelope(envelope, client=client, base_config=config, progress=False)
     by_direction = {row["direction_deg"]: row["max_recovered_force_n"] for row in rows}
     return by_direction.get(0.0), by_direction.get(180.0)
@@ -667,8 +677,10 @@ def compare(config: TumblerConfig, settings: TumblerStudySettings, study: StudyR
         dump_config(robot_config, path)
         key = tuple(sorted(dataclasses.asdict(gains).items()))
         if key not in pushed:
+            objective = settings.objective
             pushed[key] = largest_push(robot_config, client, settings.seed,
-                                       settings.objective.push_height_m)
+                                       objective.push_height_m, objective.push_at_sec,
+                                       objective.push_run_sec)
         forward, backward = pushed[key]
         if settings.campaign_runs > 0 and key not in campaigned:
             result = run_campaign(settings.campaign_runs, vary=campaign_vary(),
