@@ -459,8 +459,9 @@ def test_the_default_studys_winner_catches_a_larger_push_than_the_stock_gains(cl
     stock = largest_push(TumblerConfig(), client, seed=0, height_m=0.04)
     winner = largest_push(dataclasses.replace(TumblerConfig(), gains=dataclasses.replace(
         TumblerConfig().gains, **DEFAULT_STUDY_WINNER)), client, seed=0, height_m=0.04)
-    # The stock gains catch 3.25 N for 0.1 s at the CoM, forward and back (the envelope's
-    # bisection, 0.02 N s) on the kit motor; 3.625 N on the datasheet motor, on which the
-    # default study found the winner (it caught 3.75 N there).
+    # Pushed for 0.1 s at the CoM 1 s after the release, as the objective pushes (the
+    # envelope's bisection, 0.02 N s): the stock gains catch 3.25 N forward and back on the kit
+    # motor at 2.18 ms, the winner 3.375 N, one bracket more (at the envelope's default 0.5 s
+    # both catch 3.25 N).
     assert stock == (3.25, 3.25)
-    assert winner[0] > stock[0] and winner[1] > stock[1]
+    assert winner == (3.375, 3.375)
