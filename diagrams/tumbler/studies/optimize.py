@@ -2,10 +2,11 @@
 
     botlab tune optimize [--gains kp_balance,kd_balance,kp_speed,ki_speed] [--range NAME=LO:HI]
                          [--trials N] [--robots K] [--seed S] [--workers K] [--scheduler ADDR]
-                         [--min-gain-margin-db 6] [--min-phase-margin-deg 30] [--quick]
+                         [--min-gain-margin-db 6] [--min-phase-margin-deg 30]
+                         [--no-worse-margin 0.1 | --no-stock-check] [--quick]
 
 A search (`botlab.diagrams.gain_study`: Optuna's TPE, resumable, its simulations on Dask) over
-the cascade's gains. Each candidate is judged in two steps:
+the cascade's gains. Each candidate is judged in three steps:
 
 1. **The margin floor.** The lifted 40 ms model of `botlab analyze`
    (`botlab.diagrams.tumbler.studies.stability`: `lifted_model`, `pitch_loop_margins`) on the
@@ -18,9 +19,9 @@ the cascade's gains. Each candidate is judged in two steps:
    CoM height, wheels, floor, motors, battery, IMU offsets, scale and noise, Kalman tuning), each
    with its own MPU6050 noise seed, the same for every candidate:
 
-   - ``release``: let go at 8 deg (a robot set down leaning), 4 s;
+   - ``release``: let go at 8 deg (a robot set down leaning), 5 s;
    - ``push_<F>N``: a ladder of pushes at the CoM, at 1 s for 0.1 s, of 2, 3, 3.25, 3.375 and
-     3.5 N, 4 s each. On the configured robot (the kit motor, 2.18 ms latency) the stock gains
+     3.5 N, 5 s each. On the configured robot (the kit motor, 2.18 ms latency) the stock gains
      catch 3.25 N and fall at 3.375; of 291 random candidates that met the floor, 21 caught
      3.375 N (quick runs) and none of 183 caught 3.5 N. So the ladder is fine where the limit
      is: the rung above the stock gains' is within reach, the top one beyond it (the sampled
@@ -43,12 +44,8 @@ the cascade's gains. Each candidate is judged in two steps:
    a failure. A scenario's cost is
    the mean over the robots; the candidate's is the weighted mean over scenarios: the release
    1, the push ladder 2 (shared by its rungs: catching pushes is what balance tuning is for),
-   the drive 1. So a cost is in units of "one run's worth of terms at their poor values", and
-   the stock gains sit near 1.
-
-The first trial is the configured (stock) gains, so the study shows it if they are already
-the best for this objective.
-
+   the drive 1. So a cost is in units of "one run's worth of terms at their poor values"; the
+   stock gains cost 3.83 on the default objective, most of it the two rungs they fall on.
 3. **The check against the stock gains** (issue 16), enforced as constraints
    (`stock_constraints`, Optuna's constraints, which TPE reads): on the configured robot (robot
    0 of the objective, with its noise seed; not the sampled robots, on which a candidate may be
@@ -56,10 +53,12 @@ the best for this objective.
    on every scenario of the objective (the release, each rung, the drive-and-turn) cost at most
    ``no_worse_margin`` (default `NO_WORSE_MARGIN` = 0.1) more than the stock gains. The winner
    is the least-cost candidate that meets the floor and these; if none does, the study says so
-   and names the one that came closest (least total violation). ``no_worse_margin`` None turns
-   the check off (the winner is then the least cost that meets the floor).
+   and names the one that came closest (least total violation), which the comparison then
+   shows. ``no_worse_margin`` None turns the check off (the winner is then the least cost that
+   meets the floor).
 
-After the search the winner is compared with the stock gains,
+The first trial is the configured (stock) gains, so the study shows it if they are already
+the best for this objective. After the search the winner is compared with the stock gains,
 Ziegler-Nichols (from the lifted model's Ku and Tu, `ziegler_nichols`) and the seed's recipe
 (`tune_recipe`) on the same scenarios and seeds: the cost broken down, the margins, the
 largest push caught forward and backward (the envelope's bisection at the CoM, pushed when the
