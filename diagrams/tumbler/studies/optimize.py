@@ -2,10 +2,11 @@
 
     botlab tune optimize [--gains kp_balance,kd_balance,kp_speed,ki_speed] [--range NAME=LO:HI]
                          [--trials N] [--robots K] [--seed S] [--workers K] [--scheduler ADDR]
-                         [--min-gain-margin-db 6] [--min-phase-margin-deg 30] [--quick]
+                         [--min-gain-margin-db 6] [--min-phase-margin-deg 30]
+                         [--no-worse-margin 0.1 | --no-stock-check] [--quick]
 
 A search (`botlab.diagrams.gain_study`: Optuna's TPE, resumable, its simulations on Dask) over
-the cascade's gains. Each candidate is judged in two steps:
+the cascade's gains. Each candidate is judged in three steps:
 
 1. **The margin floor.** The lifted 40 ms model of `botlab analyze`
    (`botlab.diagrams.tumbler.studies.stability`: `lifted_model`, `pitch_loop_margins`) on the
@@ -18,9 +19,13 @@ the cascade's gains. Each candidate is judged in two steps:
    CoM height, wheels, floor, motors, battery, IMU offsets, scale and noise, Kalman tuning), each
    with its own MPU6050 noise seed, the same for every candidate:
 
-   - ``release``: let go at 8 deg (a robot set down leaning), 4 s;
-   - ``push_<F>N``: a ladder of pushes at the CoM, at 1 s for 0.1 s, of 2 to 4.5 N (the stock
-     gains catch up to 3.7 N on the kit: the last two rungs are beyond them), 4 s each;
+   - ``release``: let go at 8 deg (a robot set down leaning), 5 s;
+   - ``push_<F>N``: a ladder of pushes at the CoM, at 1 s for 0.1 s, of 2, 3, 3.25, 3.375 and
+     3.5 N, 5 s each. On the configured robot (the kit motor, 2.18 ms latency) the stock gains
+     catch 3.25 N and fall at 3.375; of 291 random candidates that met the floor, 21 caught
+     3.375 N (quick runs) and none of 183 caught 3.5 N. So the ladder is fine where the limit
+     is: the rung above the stock gains' is within reach, the top one beyond it (the sampled
+     robots differ: a light one catches 3.5 N with the stock gains);
    - ``drive_turn``: forward (``f``) at 0.5 s, turn in place (``l``) at 3.5 s, stop (``s``)
      at 5.5 s, 6.5 s.
 
@@ -39,14 +44,25 @@ the cascade's gains. Each candidate is judged in two steps:
    a failure. A scenario's cost is
    the mean over the robots; the candidate's is the weighted mean over scenarios: the release
    1, the push ladder 2 (shared by its rungs: catching pushes is what balance tuning is for),
-   the drive 1. So a cost is in units of "one run's worth of terms at their poor values", and
-   the stock gains sit near 1.
+   the drive 1. So a cost is in units of "one run's worth of terms at their poor values"; the
+   stock gains cost 3.83 on the default objective, most of it the two rungs they fall on.
+3. **The check against the stock gains** (issue 16), enforced as constraints
+   (`stock_constraints`, Optuna's constraints, which TPE reads): on the configured robot (robot
+   0 of the objective, with its noise seed; not the sampled robots, on which a candidate may be
+   worse), a candidate must catch a larger rung of the push ladder than the stock gains do, and
+   on every scenario of the objective (the release, each rung, the drive-and-turn) cost at most
+   ``no_worse_margin`` (default `NO_WORSE_MARGIN` = 0.1) more than the stock gains. The winner
+   is the least-cost candidate that meets the floor and these; if none does, the study says so
+   and names the one that came closest (least total violation), which the comparison then
+   shows. ``no_worse_margin`` None turns the check off (the winner is then the least cost that
+   meets the floor).
 
 The first trial is the configured (stock) gains, so the study shows it if they are already
 the best for this objective. After the search the winner is compared with the stock gains,
 Ziegler-Nichols (from the lifted model's Ku and Tu, `ziegler_nichols`) and the seed's recipe
 (`tune_recipe`) on the same scenarios and seeds: the cost broken down, the margins, the
-largest push caught forward and backward (the envelope's bisection at the CoM), and the pass
+largest push caught forward and backward (the envelope's bisection at the CoM, pushed when the
+objective's push scenarios push, 1 s after the release), and the pass
 rate of a campaign of sampled robots (the default vary without its gains, the same seed for
 each).
 
@@ -70,7 +86,9 @@ from botlab.diagrams.dask_pool import TaskPool
 from botlab.diagrams.gain_study import (
     GainProblem,
     GainRange,
+    NoCandidateMeetsConstraints,
     StudyResult,
+    TrialRecord,
     Verdict,
     lazy_client,
     run_gain_study,
@@ -170,7 +188,9 @@ class TuningObjective:
 
     release_tilt_deg: float = 8.0
     release_sec: float = 5.0
-    push_forces_n: list = field(default_factory=lambda: [2.0, 3.0, 3.5, 4.0, 4.5])
+    # Re-centred on the kit motor's stock limit (3.25 N; it was 2 to 4.5 N on the datasheet
+    # motor, whose stock gains caught 3.625 N): see the module docstring.
+    push_forces_n: list = field(default_factory=lambda: [2.0, 3.0, 3.25, 3.375, 3.5])
     push_at_sec: float = 1.0
     push_duration_sec: float = 0.1
     # At the CoM (urdf/tumbler.urdf), as `botlab balance --push`.
@@ -209,8 +229,13 @@ class TuningObjective:
 
 
 def quick_objective() -> TuningObjective:
-    """Short scenarios on the configured robot alone (``--quick``, the tests, the notebook)."""
-    return TuningObjective(release_sec=2.0, push_forces_n=[3.0, 4.0], push_run_sec=2.5,
+    """Short scenarios on the configured robot alone (``--quick``, the tests, the notebook).
+
+    Two rungs: the largest the stock gains catch on the kit motor (3.25 N) and the next rung of
+    the default ladder (3.375 N), which they do not and some candidates do, so that the check
+    against the stock gains has a larger push to ask for.
+    """
+    return TuningObjective(release_sec=2.0, push_forces_n=[3.25, 3.375], push_run_sec=2.5,
                            drive_turn_at_sec=2.5, drive_stop_at_sec=3.5, drive_sec=4.0,
                            robots=0)
 
@@ -383,13 +408,19 @@ def combine(objective: TuningObjective, results: dict) -> tuple[float, dict]:
     scenarios = objective.scenarios()
     robots = objective.robots + 1
     breakdown, total, weight_sum = {}, 0.0, 0.0
+    limit = objective.terms.remote_failed_error
     for name, (_, weight) in scenarios.items():
         costs, parts_sum, failed = [], {}, 0
-        raw = {}
+        raw, misses = {}, []
         for k in range(robots):
             metrics = results.get(f"{name}/{k}")
             cost, parts = run_cost(scenario_kind(name), metrics, objective)
             costs.append(cost)
+            # How far a drive that did not follow the remote was off, beyond the limit, as a
+            # fraction of it (0 for any other run): what `stock_constraints` grades it by.
+            misses.append(max(0.0, max(metrics.get("speed_error", 0.0),
+                                       metrics.get("turn_rate_error", 0.0)) / limit - 1.0)
+                          if metrics is not None and metrics.get("remote_failed") else 0.0)
             failed += "failed" in parts
             for key, value in parts.items():
                 parts_sum[key] = parts_sum.get(key, 0.0) + value / robots
@@ -399,7 +430,7 @@ def combine(objective: TuningObjective, results: dict) -> tuple[float, dict]:
                         raw.setdefault(key, []).append(value)
         mean = float(np.mean(costs))
         breakdown[name] = {"cost": mean, "weight": weight, "terms": parts_sum, "failed": failed,
-                           "robots": robots, "per_robot": costs,
+                           "robots": robots, "per_robot": costs, "remote_miss_per_robot": misses,
                            "mean": {key: float(np.mean(v)) for key, v in raw.items()}}
         total += weight * mean
         weight_sum += weight
@@ -471,6 +502,46 @@ class TumblerStudySettings:
     objective: TuningObjective = field(default_factory=TuningObjective)
     campaign_runs: int = 100
     startup_trials: int = 10
+    # The check against the stock gains as constraints (`stock_constraints`); None: off.
+    no_worse_margin: float | None = NO_WORSE_MARGIN
+    # More gain sets to try first, after the stock gains: [(name, {gain: value})].
+    warm_starts: list = field(default_factory=list)
+
+
+def stock_constraints(breakdown: dict, stock: dict, margin: float, ladder: list) -> dict:
+    """The check against the stock gains, as constraints met when at most 0.
+
+    On the configured robot (``per_robot[0]``: robot 0, its own noise seed):
+
+    - ``no_worse:<scenario>``: the candidate's cost on the scenario minus the stock gains',
+      minus ``margin``, for every scenario of the objective (the push rungs too: falling where
+      the stock gains stand costs 10 or more). A drive that did not follow the remote (its
+      speed or turn rate more than 50 % off) adds how far beyond that limit it was, as a
+      fraction of the limit. That changes no verdict (such a drive already costs 10 more than
+      a drive that followed) but grades the misses: every failed drive costs the same, and
+      without it the search saw a plateau of equal violations at a low ``ki_speed``, where
+      pushes are caught and the drive fails, and never climbed out of it (the first default
+      study, 100 trials);
+    - ``larger_push``: the first rung of the ladder above the largest the stock gains catch,
+      minus the largest the candidate catches (N): met when it catches that rung or a higher
+      one. When the stock gains catch the whole ladder there is no larger push to ask for:
+      the constraint is then the top rung plus 1 N, never met (add a rung).
+
+    Args:
+        breakdown: The candidate's `combine` breakdown.
+        stock: The stock gains' breakdown, same scenarios and seeds.
+        margin: How much more cost a scenario may have (`NO_WORSE_MARGIN`).
+        ladder: The objective's push forces, N.
+    """
+    values = {f"no_worse:{name}": scenario["per_robot"][0]
+              - stock["scenarios"][name]["per_robot"][0] - margin
+              + scenario.get("remote_miss_per_robot", [0.0])[0]
+              for name, scenario in breakdown["scenarios"].items()}
+    stock_caught = stock["largest_ladder_push_caught_n"][0]
+    above = [float(f) for f in ladder if f > stock_caught]
+    needed = min(above) if above else max(float(f) for f in ladder) + 1.0
+    values["larger_push"] = needed - breakdown["largest_ladder_push_caught_n"][0]
+    return values
 
 
 def tumbler_problem(config: TumblerConfig, settings: TumblerStudySettings,
@@ -495,11 +566,28 @@ def tumbler_problem(config: TumblerConfig, settings: TumblerStudySettings,
                 "floor": dataclasses.asdict(settings.floor),
                 "base_config": base_yaml}
     stock = {g.name: getattr(config.gains, g.name) for g in settings.gains}
+    if settings.warm_starts:
+        identity["warm_starts"] = [[name, dict(params)] for name, params in settings.warm_starts]
+    margin = settings.no_worse_margin
+    constraints = {}
+    if margin is not None:
+        identity["no_worse_margin"] = margin
+        # The constraints' form (2: a failed drive's miss graded), so that a folder holding a
+        # study of another form is not resumed with these.
+        identity["no_worse_check"] = 2
+        ladder = list(objective.push_forces_n)
+        constraints = {
+            "reference": ("stock", stock),
+            "constraints": lambda breakdown, reference: stock_constraints(
+                breakdown, reference, margin, ladder),
+            "constraints_text": f"on the configured robot: a larger push caught on the "
+                                f"ladder, and no scenario worse by more than {margin:g}"}
     return GainProblem(name="tumbler", space=list(settings.gains), check=check, tasks=tasks,
                        task_function=simulate_task, common=common,
                        combine=lambda params, results: combine(objective, results),
-                       identity=identity, warm_starts=[("stock", stock)],
-                       startup_trials=settings.startup_trials)
+                       identity=identity,
+                       warm_starts=[("stock", stock), *settings.warm_starts],
+                       startup_trials=settings.startup_trials, **constraints)
 
 
 @dataclass
@@ -538,10 +626,19 @@ def evaluate_candidates(problem: GainProblem, candidates: dict, client) -> dict:
             for name in candidates}
 
 
-def largest_push(config: TumblerConfig, client, seed: int, height_m: float) -> tuple:
-    """The envelope's bisection, forward and backward at one height: (forward N, backward N)."""
+def largest_push(config: TumblerConfig, client, seed: int, height_m: float,
+                 at_sec: float = TuningObjective.push_at_sec,
+                 run_sec: float = TuningObjective.push_run_sec) -> tuple:
+    """The envelope's bisection, forward and backward at one height: (forward N, backward N).
+
+    The push comes when the objective's push scenarios have it (``at_sec``, 1 s after the
+    release, in runs of ``run_sec``), not at the envelope's default 0.5 s: the check against
+    the stock gains is about the objective's scenario. The instant matters at the limit: the
+    default study's winner catches 3.375 N both ways at 1 s and 3.25 N at 0.5 s, where the
+    stock gains catch 3.25 N at both.
+    """
     envelope = EnvelopeConfig(heights_m=[height_m], directions_deg=[0.0, 180.0], tilts_deg=[],
-                              seed=seed)
+                              seed=seed, push_at_sec=at_sec, run_sec=run_sec)
     rows = find_envelope(envelope, client=client, base_config=config, progress=False)
     by_direction = {row["direction_deg"]: row["max_recovered_force_n"] for row in rows}
     return by_direction.get(0.0), by_direction.get(180.0)
@@ -549,20 +646,26 @@ def largest_push(config: TumblerConfig, client, seed: int, height_m: float) -> t
 
 def compare(config: TumblerConfig, settings: TumblerStudySettings, study: StudyResult,
             problem: GainProblem, client, out: Path, loop: FirmwareLoop,
-            progress: bool = True, baselines: bool = True) -> list[CandidateReport]:
-    """The winner beside the stock, ZN and recipe gains: cost, margins, push, campaign."""
+            progress: bool = True, baselines: bool = True,
+            winner: TrialRecord | None = None) -> list[CandidateReport]:
+    """The winner beside the stock, ZN and recipe gains: cost, margins, push, campaign.
+
+    ``winner`` is the trial compared as "optimized" (default ``study.best``).
+    """
     full = {"stock": dataclasses.asdict(config.gains)}
     if baselines:
         zn = ziegler_nichols(config, simulate=False, loop=loop).from_linear.gains
         full["zn"] = dataclasses.asdict(zn)
         full["recipe"] = dataclasses.asdict(tune_recipe(config, loop=loop).gains)
-    best = study.best
+    best = winner or study.best
     full["optimized"] = {**dataclasses.asdict(config.gains), **best.params}
     tuned = {"kp_balance", "kd_balance", "kp_speed", "ki_speed", "kd_turn"}
     candidates = {name: {k: v for k, v in gains.items() if k in tuned}
                   for name, gains in full.items()}
     costs = evaluate_candidates(problem, candidates, client)
     reports = []
+    # Equal gains (the stock gains as the winner) are bisected and campaigned once.
+    pushed, campaigned = {}, {}
     for name in candidates:
         gains = dataclasses.replace(config.gains, **{k: full[name][k] for k in full[name]})
         robot_config = dataclasses.replace(config, gains=gains)
@@ -571,17 +674,23 @@ def compare(config: TumblerConfig, settings: TumblerStudySettings, study: StudyR
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / "config.yaml"
         dump_config(robot_config, path)
-        forward, backward = largest_push(robot_config, client, settings.seed,
-                                         settings.objective.push_height_m)
-        campaign = {}
-        if settings.campaign_runs > 0:
+        key = tuple(sorted(dataclasses.asdict(gains).items()))
+        if key not in pushed:
+            objective = settings.objective
+            pushed[key] = largest_push(robot_config, client, settings.seed,
+                                       objective.push_height_m, objective.push_at_sec,
+                                       objective.push_run_sec)
+        forward, backward = pushed[key]
+        if settings.campaign_runs > 0 and key not in campaigned:
             result = run_campaign(settings.campaign_runs, vary=campaign_vary(),
                                   seed=settings.seed, out_dir=out / "campaign" / name,
                                   client=client, base_config=robot_config, progress=progress)
             summary = result.summary
-            campaign = {"runs": summary["runs"], "passed": summary["passed"],
-                        "completed": summary["completed"], "pass_rate": summary["pass_rate"],
-                        "pass_rate_ci95": summary["pass_rate_ci95"]}
+            campaigned[key] = {"runs": summary["runs"], "passed": summary["passed"],
+                               "completed": summary["completed"],
+                               "pass_rate": summary["pass_rate"],
+                               "pass_rate_ci95": summary["pass_rate_ci95"]}
+        campaign = dict(campaigned.get(key, {}))
         cost, breakdown = costs[name]
         reports.append(CandidateReport(
             name=name, gains={k: getattr(gains, k) for k in sorted(tuned)}, cost=cost,
@@ -592,24 +701,35 @@ def compare(config: TumblerConfig, settings: TumblerStudySettings, study: StudyR
 
 
 def against_stock(winner: CandidateReport, stock: CandidateReport,
-                  margin: float = NO_WORSE_MARGIN) -> dict:
+                  margin: float | None = NO_WORSE_MARGIN) -> dict:
     """The issue's check on the configured robot (robot 0, the same noise seeds).
+
+    Args:
+        winner: The optimized gains' report.
+        stock: The stock gains'.
+        margin: The stated margin (the study's ``no_worse_margin``; None, when the study did
+            not enforce it, is judged at `NO_WORSE_MARGIN`).
 
     Returns:
         ``larger_push`` (the winner catches a larger push than the stock gains, forward and
-        backward, by the envelope's bisection), the pushes, ``worse`` (scenario -> how much
-        more the winner costs there, for those above ``margin``) and ``differences`` (every
-        scenario's winner-minus-stock cost).
+        backward, by the envelope's bisection), the pushes, ``ladder_caught_n`` (the largest
+        rung each catches on robot 0), ``worse`` (scenario -> how much more the winner costs
+        there, for those above ``margin``), ``differences`` (every scenario's
+        winner-minus-stock cost) and ``passed`` (a larger push both ways and nothing worse).
     """
+    margin = NO_WORSE_MARGIN if margin is None else margin
     differences = {name: winner.breakdown["scenarios"][name]["per_robot"][0]
                    - stock.breakdown["scenarios"][name]["per_robot"][0]
                    for name in winner.breakdown["scenarios"]}
     pushes = {"forward": (winner.largest_push_forward_n, stock.largest_push_forward_n),
               "backward": (winner.largest_push_backward_n, stock.largest_push_backward_n)}
     larger = all(w is not None and s is not None and w > s for w, s in pushes.values())
-    return {"larger_push": larger, "pushes_n": pushes, "margin": margin,
-            "differences": differences,
-            "worse": {k: v for k, v in differences.items() if v > margin}}
+    worse = {k: v for k, v in differences.items() if v > margin}
+    ladder = (winner.breakdown["largest_ladder_push_caught_n"][0],
+              stock.breakdown["largest_ladder_push_caught_n"][0])
+    return {"larger_push": larger, "pushes_n": pushes, "ladder_caught_n": ladder,
+            "margin": margin, "differences": differences, "worse": worse,
+            "passed": larger and not worse}
 
 
 @dataclass
@@ -620,6 +740,15 @@ class TumblerStudyOutcome:
     reports: list[CandidateReport]
     out_dir: Path
     settings: TumblerStudySettings
+    # The trial compared as "optimized": the study's best, or, when no candidate met the check
+    # against the stock gains, the one that came closest.
+    winner: TrialRecord | None = None
+    # Why there is no best (the study's message), or "".
+    unmet: str = ""
+
+    def __post_init__(self):
+        if self.winner is None:
+            self.winner = self.study.best
 
     def report(self, name: str) -> CandidateReport:
         """The named candidate's report ("optimized", "stock", "zn", "recipe")."""
@@ -647,24 +776,36 @@ def optimize_tumbler(config: TumblerConfig | None = None,
     Raises:
         GainStudyError: Bad settings, another study in ``out_dir``, or no candidate met the
             floor (`NoFeasibleCandidate`, with the closest one).
+        NoCandidateMeetsConstraints: Candidates met the floor, none the check against the
+            stock gains. The closest is compared as "optimized" first and every file is
+            written; the error's ``outcome`` is the `TumblerStudyOutcome`.
     """
     config = config or TumblerConfig()
     settings = settings or TumblerStudySettings()
     out = Path(out_dir)
     loop = firmware_loop(config)
     problem = tumbler_problem(config, settings, loop)
+    unmet = None
     with lazy_client(client, scheduler, workers) as session:
-        study = run_gain_study(problem, out, settings.trials, seed=settings.seed,
-                               batch=settings.batch, client=session, progress=progress)
+        try:
+            study = run_gain_study(problem, out, settings.trials, seed=settings.seed,
+                                   batch=settings.batch, client=session, progress=progress)
+        except NoCandidateMeetsConstraints as error:
+            study, unmet = error.result, error
+        winner = study.best or study.closest
         if progress:
             print("comparing the winner with the stock" + (", ZN and recipe" if baselines
                                                            else "") + " gains ...",
                   file=sys.stderr, flush=True)
         reports = compare(config, settings, study, problem, session(), out, loop,
-                          progress=False, baselines=baselines)
-    outcome = TumblerStudyOutcome(study=study, reports=reports, out_dir=out, settings=settings)
+                          progress=False, baselines=baselines, winner=winner)
+    outcome = TumblerStudyOutcome(study=study, reports=reports, out_dir=out, settings=settings,
+                                  winner=winner, unmet=str(unmet or ""))
     (out / "comparison.json").write_text(json.dumps(outcome_json(outcome), indent=2) + "\n")
     (out / "comparison.txt").write_text(format_outcome(outcome) + "\n")
+    if unmet is not None:
+        unmet.outcome = outcome
+        raise unmet
     return outcome
 
 
@@ -676,20 +817,36 @@ def outcome_json(outcome: TumblerStudyOutcome) -> dict:
     """The study and its comparison, JSON-ready."""
     return study_json(
         outcome.study, outcome.settings, outcome.reports, outcome.out_dir,
-        after_best={"stock_is_best": outcome.study.best.origin == "warm start: stock"},
-        at_end={"against_stock": against_stock(outcome.report("optimized"),
-                                               outcome.report("stock"))})
+        winner=outcome.winner,
+        after_best={"stock_is_best": outcome.winner.origin == "warm start: stock",
+                    "meets_check": outcome.winner.meets_constraints,
+                    "check_unmet": outcome.unmet or None},
+        at_end={"no_worse_margin_enforced": outcome.settings.no_worse_margin,
+                "stock_reference_cost": (outcome.study.reference or {}).get("cost"),
+                "against_stock": against_stock(outcome.report("optimized"),
+                                               outcome.report("stock"),
+                                               outcome.settings.no_worse_margin)})
 
 
 def format_outcome(outcome: TumblerStudyOutcome) -> str:
     """The study and the comparison as text."""
     study, reports = outcome.study, outcome.reports
-    best = study.best
+    best = outcome.winner
     rejected = sum(not r.feasible for r in study.records)
+    violating = sum(r.feasible and not r.meets_constraints for r in study.records)
+    margin = outcome.settings.no_worse_margin
     lines = [f"tune optimize: {len(study.records)} trials ({rejected} rejected by the margin "
-             f"floor, not simulated); best: trial {best.index} ({best.origin}), cost "
-             f"{best.cost:.4f}"]
-    if best.origin == "warm start: stock":
+             f"floor, not simulated"
+             + (f"; {violating} simulated but short of the check against the stock gains"
+                if margin is not None else "")
+             + (f"); best: trial {best.index} ({best.origin}), cost {best.cost:.4f}"
+                if not outcome.unmet else
+                f"); NO CANDIDATE MET THE CHECK: compared is the closest, trial {best.index} "
+                f"({best.origin}), cost {best.cost:.4f}, violation {best.violation:.3g}")]
+    if margin is not None:
+        lines.append(f"  enforced: on the configured robot, a larger push caught on the ladder "
+                     f"and no scenario worse than the stock gains by more than {margin:g}")
+    if best.origin == "warm start: stock" and not outcome.unmet:
         lines.append("  the stock gains are the best this study found for its objective")
     names = [r.name for r in reports]
     width = 12
@@ -716,12 +873,14 @@ def format_outcome(outcome: TumblerStudyOutcome) -> str:
     row("largest push back (N x 0.1 s)", [r.largest_push_backward_n for r in reports])
     if reports[0].campaign:
         row("campaign pass rate", [r.campaign.get("pass_rate") for r in reports])
-    check = against_stock(outcome.report("optimized"), outcome.report("stock"))
+    check = against_stock(outcome.report("optimized"), outcome.report("stock"), margin)
     forward, backward = check["pushes_n"]["forward"], check["pushes_n"]["backward"]
+    ladder = check["ladder_caught_n"]
     lines += ["", "against the stock gains on the configured robot (same seeds): largest push "
               f"{table_cell(forward[0])} / {table_cell(backward[0])} N forward / back against "
               f"{table_cell(forward[1])} / {table_cell(backward[1])} N ("
-              + ("larger" if check["larger_push"] else "not larger") + "); "
+              + ("larger" if check["larger_push"] else "not larger")
+              + f"; ladder {ladder[0]:g} against {ladder[1]:g} N); "
               + (f"worse by more than {check['margin']:g} on "
                  + ", ".join(f"{k} (+{v:.3f})" for k, v in check["worse"].items())
                  if check["worse"] else
@@ -729,6 +888,14 @@ def format_outcome(outcome: TumblerStudyOutcome) -> str:
                  + max(((k, v) for k, v in check["differences"].items()),
                        key=lambda kv: kv[1], default=("-", 0.0))[0]
                  + f" {max(check['differences'].values()):+.3f})")]
+    winner, stock = outcome.report("optimized"), outcome.report("stock")
+    lines += ["", f"{'configured robot, per scenario':<30}{'stock':>12}{'optimized':>12}"
+              f"{'difference':>12}  (margin {check['margin']:g})"]
+    for name, difference in check["differences"].items():
+        lines.append(f"  {name:<28}"
+                     f"{table_cell(stock.breakdown['scenarios'][name]['per_robot'][0]):>12}"
+                     f"{table_cell(winner.breakdown['scenarios'][name]['per_robot'][0]):>12}"
+                     f"{difference:>+12.3f}" + ("  worse" if name in check["worse"] else ""))
     lines += ["", f"winner's config: {outcome.out_dir / 'best' / 'config.yaml'} (botlab "
               "balance --config, botlab analyze --config)",
               f"history: {outcome.out_dir / 'history.png'}; trials: "
