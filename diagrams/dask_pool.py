@@ -11,6 +11,7 @@ cluster elsewhere (``--scheduler``) is reached with Dask's own settings, TLS amo
 import collections
 import contextlib
 import logging
+import re
 import sys
 import time
 from dataclasses import dataclass
@@ -176,6 +177,41 @@ def run_tasks(client, function, items: list, keys: list[str], on_result, common=
         pool.submit(item, key)
     for _, item, result, error in pool:
         on_result(item, result, error)
+
+
+def run_seeded(function, items: list, common: dict, label: str, client=None,
+               scheduler: str | None = None, workers: int = 2, progress: bool = True,
+               local: bool = False) -> list:
+    """Runs ``function(item, common)`` for seeded items (each a dict with a ``seed``) and returns
+    the results in the items' order, with a progress line.
+
+    On ``client``, on a cluster started for the call (``scheduler`` or ``workers``), or, with
+    ``local``, in this process. A run that fails on the cluster fails the whole call.
+    """
+    results: list = [None] * len(items)
+    bar = TextProgress(label, len(items), enabled=progress)
+    if local:
+        for i, item in enumerate(items):
+            results[i] = function(item, common)
+            bar.update("done")
+    else:
+        index = {item["seed"]: i for i, item in enumerate(items)}
+
+        def collect(item, result, error):
+            if error is not None:
+                raise RuntimeError(f"run {item['seed']} failed: {error}")
+            results[index[item["seed"]]] = result
+            bar.update("done")
+
+        tag = re.sub(r"[^a-z0-9]+", "-", label.lower()).strip("-")
+        keys = [f"botlab-{tag}-{time.time_ns()}-{i}" for i in range(len(items))]
+        if client is not None:
+            run_tasks(client, function, items, keys, collect, common)
+        else:
+            with dask_client(scheduler, workers) as own:
+                run_tasks(own, function, items, keys, collect, common)
+    bar.close()
+    return results
 
 
 class TextProgress:

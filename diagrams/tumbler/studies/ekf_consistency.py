@@ -51,7 +51,7 @@ from statistics import NormalDist
 
 import numpy as np
 
-from botlab.diagrams.dask_pool import TextProgress, dask_client, run_tasks
+from botlab.diagrams.dask_pool import run_seeded
 from botlab.diagrams.tumbler.runs.balance import simulate_tumbler
 from botlab.diagrams.tumbler.runs.ekf_replay import aligned, ekf_for
 from botlab.systems.config import dump_config, load_config
@@ -407,28 +407,8 @@ def check_consistency(truth: str, runs: int = 50, duration_sec: float = 2.0,
     function = model_run if truth == "model" else simulation_run
     items = run_items(runs, seed)
     started = time.perf_counter()
-    results: list = [None] * runs
-    bar = TextProgress(f"EKF consistency ({truth})", runs, enabled=progress)
-    if local:
-        for i, item in enumerate(items):
-            results[i] = function(item, common)
-            bar.update("done")
-    else:
-        index = {item["seed"]: i for i, item in enumerate(items)}
-
-        def collect(item, result, error):
-            if error is not None:
-                raise RuntimeError(f"run {item['seed']} failed: {error}")
-            results[index[item["seed"]]] = result
-            bar.update("done")
-
-        keys = [f"botlab-ekf-consistency-{truth}-{time.time_ns()}-{i}" for i in range(runs)]
-        if client is not None:
-            run_tasks(client, function, items, keys, collect, common)
-        else:
-            with dask_client(scheduler, workers) as own:
-                run_tasks(own, function, items, keys, collect, common)
-    bar.close()
+    results = run_seeded(function, items, common, f"EKF consistency ({truth})", client,
+                         scheduler, workers, progress, local)
     report = summarize_runs([RunFigures.from_data(r) for r in results], truth, config.ekf.form)
     report.wall_s = time.perf_counter() - started
     return report

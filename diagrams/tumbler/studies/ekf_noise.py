@@ -35,7 +35,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from botlab.diagrams.dask_pool import TextProgress, dask_client, run_tasks
+from botlab.diagrams.dask_pool import run_seeded
 from botlab.diagrams.tumbler.runs.balance import simulate_tumbler
 from botlab.diagrams.tumbler.runs.ekf_replay import (
     ekf_for,
@@ -182,28 +182,8 @@ def measure_noise(runs: int = 16, duration_sec: float = 3.0, config: TumblerConf
               "skip_ticks": skip_ticks}
     items = run_items(runs, seed)
     started = time.perf_counter()
-    results: list = [None] * runs
-    bar = TextProgress("EKF process noise", runs, enabled=progress)
-    if local:
-        for i, item in enumerate(items):
-            results[i] = noise_run(item, common)
-            bar.update("done")
-    else:
-        index = {item["seed"]: i for i, item in enumerate(items)}
-
-        def collect(item, result, error):
-            if error is not None:
-                raise RuntimeError(f"run {item['seed']} failed: {error}")
-            results[index[item["seed"]]] = result
-            bar.update("done")
-
-        keys = [f"botlab-ekf-noise-{time.time_ns()}-{i}" for i in range(runs)]
-        if client is not None:
-            run_tasks(client, noise_run, items, keys, collect, common)
-        else:
-            with dask_client(scheduler, workers) as own:
-                run_tasks(own, noise_run, items, keys, collect, common)
-    bar.close()
+    results = run_seeded(noise_run, items, common, "EKF process noise", client, scheduler,
+                         workers, progress, local)
     report = summarize_noise(results, config)
     report.wall_s = time.perf_counter() - started
     return report
