@@ -111,8 +111,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except BAD_INPUT as error:
-        verb = {"arm": "arm_command", "firmware": "firmware_command"}.get(args.command)
-        where = f"{args.command} {getattr(args, verb)}" if verb else args.command
+        # A command with verbs (arm, benchtest, firmware, identify) names the verb too.
+        verb = getattr(args, f"{args.command}_command", None)
+        where = f"{args.command} {verb}" if verb else args.command
         print(f"botlab {where}: error: {one_line(_message(error))}", file=sys.stderr)
         return 2
 

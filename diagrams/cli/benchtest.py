@@ -16,11 +16,9 @@
 
 import dataclasses
 import json
-import sys
 from pathlib import Path
 
 from botlab.diagrams.output_folder import DEFAULT_OUT
-from botlab.systems.config import ConfigError
 
 
 def add_commands(subparsers) -> None:
@@ -64,11 +62,6 @@ def add_commands(subparsers) -> None:
     imu.set_defaults(func=run_benchtest_imu)
 
 
-def _fail(which: str, error: Exception) -> int:
-    print(f"botlab benchtest {which}: error: {' '.join(str(error).split())}", file=sys.stderr)
-    return 2
-
-
 def run_benchtest_motor(args) -> int:
     """``botlab benchtest motor``; returns the exit status (2 for bad input)."""
     from botlab.diagrams.tumbler.outputs.bench_files import write_motor_bench
@@ -79,18 +72,16 @@ def run_benchtest_motor(args) -> int:
     )
     from botlab.systems.tumbler.config import load_tumbler_config
 
-    try:
-        pwms = DEFAULT_PWMS if args.pwm is None else parse_pwms(args.pwm)
-        config = load_tumbler_config(args.config)
-        if args.battery_v is not None:
-            battery = dataclasses.replace(config.drive_train.battery,
-                                          open_circuit_voltage_v=args.battery_v)
-            config = dataclasses.replace(config, drive_train=dataclasses.replace(
-                config.drive_train, battery=battery))
-            battery.check("--battery-v")
-        points = lifted_wheel_test(config, pwms, load_g_cm=args.load_g_cm)
-    except (ConfigError, ValueError) as error:
-        return _fail("motor", error)
+    # Bad input raises ConfigError or ValueError; `main` prints it on one line, exit 2.
+    pwms = DEFAULT_PWMS if args.pwm is None else parse_pwms(args.pwm)
+    config = load_tumbler_config(args.config)
+    if args.battery_v is not None:
+        battery = dataclasses.replace(config.drive_train.battery,
+                                      open_circuit_voltage_v=args.battery_v)
+        config = dataclasses.replace(config, drive_train=dataclasses.replace(
+            config.drive_train, battery=battery))
+        battery.check("--battery-v")
+    points = lifted_wheel_test(config, pwms, load_g_cm=args.load_g_cm)
     out = Path(args.out) if args.out is not None else DEFAULT_OUT / "benchtest" / "motor"
     written = write_motor_bench(points, out)
     if args.json:
@@ -119,11 +110,8 @@ def run_benchtest_imu(args) -> int:
     )
     from botlab.systems.tumbler.config import load_tumbler_config
 
-    try:
-        config = load_tumbler_config(args.config)
-        log = imu_at_rest_test(config, args.seconds, seed=args.seed)
-    except (ConfigError, ValueError) as error:
-        return _fail("imu", error)
+    config = load_tumbler_config(args.config)
+    log = imu_at_rest_test(config, args.seconds, seed=args.seed)
     out = Path(args.out) if args.out is not None else DEFAULT_OUT / "benchtest" / "imu"
     stats = imu_statistics(log.imu_raw, config.imu, log.tick_period_sec)
     written = [write_imu_bench(log, out), plot_allan(stats, out / "allan_deviation.png")]

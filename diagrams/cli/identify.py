@@ -18,11 +18,9 @@ that moved) exits with status 2 and one line saying what is wrong.
 """
 
 import json
-import sys
 from pathlib import Path
 
 from botlab.diagrams.output_folder import DEFAULT_OUT
-from botlab.systems.config import ConfigError
 
 
 def add_commands(subparsers) -> None:
@@ -59,9 +57,17 @@ def add_commands(subparsers) -> None:
     imu.set_defaults(func=run_identify_imu)
 
 
-def _fail(which: str, error: Exception) -> int:
-    print(f"botlab identify {which}: error: {' '.join(str(error).split())}", file=sys.stderr)
-    return 2
+def _report(args, which: str, fit, write, to_json, describe) -> int:
+    """Writes a fit where ``--out`` says and prints it (``--json``: as one object)."""
+    out = Path(args.out) if args.out is not None else DEFAULT_OUT / "identify" / which
+    written = write(fit, out)
+    if args.json:
+        print(json.dumps(to_json(fit, written[0]), indent=2))
+        return 0
+    print(describe(fit))
+    print(f"\nwrote {', '.join(path.name for path in written)} to {out}/ "
+          f"(botlab balance --config {written[0]})")
+    return 0
 
 
 def run_identify_motor(args) -> int:
@@ -75,21 +81,10 @@ def run_identify_motor(args) -> int:
     )
     from botlab.systems.tumbler.config import load_tumbler_config
 
-    try:
-        config = load_tumbler_config(args.config)
-        fit = fit_motor(read_motor_measurements(args.measured), config,
-                        battery_v=args.battery_v)
-    except (ConfigError, ValueError) as error:
-        return _fail("motor", error)
-    out = Path(args.out) if args.out is not None else DEFAULT_OUT / "identify" / "motor"
-    written = write_fit(fit, out)
-    if args.json:
-        print(json.dumps(fit_json(fit, written[0]), indent=2))
-        return 0
-    print(format_fit(fit))
-    print(f"\nwrote {', '.join(path.name for path in written)} to {out}/ "
-          f"(botlab balance --config {written[0]})")
-    return 0
+    # Bad input raises ConfigError or ValueError; `main` prints it on one line, exit 2.
+    config = load_tumbler_config(args.config)
+    fit = fit_motor(read_motor_measurements(args.measured), config, battery_v=args.battery_v)
+    return _report(args, "motor", fit, write_fit, fit_json, format_fit)
 
 
 def run_identify_imu(args) -> int:
@@ -102,17 +97,6 @@ def run_identify_imu(args) -> int:
     )
     from botlab.systems.tumbler.config import load_tumbler_config
 
-    try:
-        config = load_tumbler_config(args.config)
-        fit = fit_imu_log(args.log, config)
-    except (ConfigError, ValueError) as error:
-        return _fail("imu", error)
-    out = Path(args.out) if args.out is not None else DEFAULT_OUT / "identify" / "imu"
-    written = write_imu_fit(fit, out)
-    if args.json:
-        print(json.dumps(imu_fit_json(fit, written[0]), indent=2))
-        return 0
-    print(format_imu_fit(fit))
-    print(f"\nwrote {', '.join(path.name for path in written)} to {out}/ "
-          f"(botlab balance --config {written[0]})")
-    return 0
+    config = load_tumbler_config(args.config)
+    fit = fit_imu_log(args.log, config)
+    return _report(args, "imu", fit, write_imu_fit, imu_fit_json, format_imu_fit)
