@@ -53,6 +53,7 @@ from botlab.diagrams.tumbler.studies.stability import (
     lift,
     modes,
     pitch_loop_margins,
+    plant_over_tick,
 )
 from botlab.systems.tumbler.config import TumblerConfig, without_sensor_errors
 from botlab.systems.tumbler.ekf_model import ESTIMATED_STATES, EkfModel
@@ -139,23 +140,7 @@ def _tick(ekf: EkfLoop, gains: CascadeGains, z: list, w, period_count: int
     half_difference = 0.5 * (new.pwm_right - new.pwm_left)
     pwm_left, pwm_right = w - half_difference, w + half_difference
 
-    def hold(matrices, p, left, right):
-        A, B = matrices
-        u = (0.5 * (left + right), 0.5 * (right - left))
-        return [sum(A[i][j] * p[j] for j in range(6)) + B[i][0] * u[0] + B[i][1] * u[1]
-                for i in range(6)]
-
-    p0 = [s[name] for name in TICK_STATES[:6]]
-    p1 = hold(loop.hold_latency, p0, s["pwm_left"], s["pwm_right"])
-    p2 = hold(loop.hold_rest, p1, pwm_left, pwm_right)
-    half_track = 0.5 * params.track_m
-
-    def wheel_angles(p):
-        x, pitch, yaw = p[0], p[2], p[4]
-        return ((x - half_track * yaw) / r - pitch, (x + half_track * yaw) / r - pitch)
-
-    before, after = wheel_angles(p0), wheel_angles(p2)
-    pending = [counts_per_rad * (after[i] - before[i]) for i in range(2)]
+    p2, pending = plant_over_tick(loop, s, pwm_left, pwm_right)
 
     def ad(value):
         return value if isinstance(value, AutoDiffXd) else zero + value

@@ -308,6 +308,40 @@ def _imu_raw(loop: FirmwareLoop, pitch, pitch_rate, yaw_rate, accel) -> list:
     return raw_accel + raw_gyro
 
 
+def plant_over_tick(loop: FirmwareLoop, s: dict, pwm_left, pwm_right) -> tuple[list, list]:
+    """The linearized plant over one tick, and the encoder pulses it counts.
+
+    Args:
+        loop: The plant sampled at the tick.
+        s: The tick's state by name (`TICK_STATES`): the plant's six and the PWM written last.
+        pwm_left, pwm_right: The PWM written at ``t_k + latency``.
+
+    Returns:
+        The plant's six states at ``t_{k+1}`` (the old PWM over ``[t_k, t_k + latency)``, then
+        the new one), and each wheel's turn relative to the body over the tick, in counts.
+    """
+    def hold(matrices, p, left, right):
+        A, B = matrices
+        u = (0.5 * (left + right), 0.5 * (right - left))
+        return [sum(A[i][j] * p[j] for j in range(6)) + B[i][0] * u[0] + B[i][1] * u[1]
+                for i in range(6)]
+
+    p0 = [s[name] for name in TICK_STATES[:6]]
+    p1 = hold(loop.hold_latency, p0, s["pwm_left"], s["pwm_right"])
+    p2 = hold(loop.hold_rest, p1, pwm_left, pwm_right)
+
+    params = loop.params
+    counts_per_rad = loop.config.encoder.counts_per_wheel_rev / (2.0 * math.pi)
+    r, half_track = params.wheel_radius_m, 0.5 * params.track_m
+
+    def wheel_angles(p):
+        x, pitch, yaw = p[0], p[2], p[4]
+        return ((x - half_track * yaw) / r - pitch, (x + half_track * yaw) / r - pitch)
+
+    before, after = wheel_angles(p0), wheel_angles(p2)
+    return p2, [counts_per_rad * (after[i] - before[i]) for i in range(2)]
+
+
 def _tick(loop: FirmwareLoop, gains: CascadeGains, z: list, w, period_count: int,
           opened: bool) -> tuple[list, object]:
     """One firmware tick on AutoDiffXd scalars: the state after it and the common PWM."""
@@ -343,27 +377,7 @@ def _tick(loop: FirmwareLoop, gains: CascadeGains, z: list, w, period_count: int
     else:
         pwm_left, pwm_right = new.pwm_left, new.pwm_right
 
-    # The plant over [t_k, t_k + latency) with the old PWM, then with the new one.
-    def hold(matrices, p, left, right):
-        A, B = matrices
-        u = (0.5 * (left + right), 0.5 * (right - left))
-        return [sum(A[i][j] * p[j] for j in range(6)) + B[i][0] * u[0] + B[i][1] * u[1]
-                for i in range(6)]
-
-    p0 = [s[name] for name in TICK_STATES[:6]]
-    p1 = hold(loop.hold_latency, p0, s["pwm_left"], s["pwm_right"])
-    p2 = hold(loop.hold_rest, p1, pwm_left, pwm_right)
-
-    # Encoder pulses of this tick: the wheels' turn relative to the body, in counts.
-    counts_per_rad = config.encoder.counts_per_wheel_rev / (2.0 * math.pi)
-    r, half_track = params.wheel_radius_m, 0.5 * params.track_m
-
-    def wheel_angles(p):
-        x, pitch, yaw = p[0], p[2], p[4]
-        return ((x - half_track * yaw) / r - pitch, (x + half_track * yaw) / r - pitch)
-
-    before, after = wheel_angles(p0), wheel_angles(p2)
-    pending = [counts_per_rad * (after[i] - before[i]) for i in range(2)]
+    p2, pending = plant_over_tick(loop, s, pwm_left, pwm_right)
 
     def ad(value):
         return value if isinstance(value, AutoDiffXd) else zero + value
