@@ -177,6 +177,34 @@ class Verdict:
     reason: str = ""
 
 
+def floor_verdict(margins: dict, loops: dict[str, dict], floor) -> Verdict:
+    """Judges a candidate's margins against a margin floor.
+
+    Args:
+        margins: Its numbers, with ``spectral_radius``; kept in the verdict.
+        loops: Each loop's ``gain_margin_db``, ``gain_margin_lower_db`` and
+            ``phase_margin_deg``, by the prefix its shortfalls are named with ("" for one loop).
+        floor: The ``gain_margin_db`` (up and down) and ``phase_margin_deg`` asked for.
+    """
+    rho = margins["spectral_radius"]
+    if rho >= 1.0:
+        return Verdict(False, margins, 100.0 + 100.0 * (rho - 1.0),
+                       f"unstable: spectral radius {rho:.4f}")
+    short = {}
+    for prefix, m in loops.items():
+        for label, value in (("gain margin up", floor.gain_margin_db - m["gain_margin_db"]),
+                             ("gain margin down",
+                              floor.gain_margin_db + m["gain_margin_lower_db"]),
+                             ("phase margin", floor.phase_margin_deg - m["phase_margin_deg"])):
+            if value > 0.0:
+                short[f"{prefix}{label}"] = value
+    if short:
+        reason = ", ".join(f"{k} {v:.2f} {'deg' if 'phase' in k else 'dB'} short"
+                           for k, v in short.items())
+        return Verdict(False, margins, float(sum(short.values())), reason)
+    return Verdict(True, margins, 0.0, "")
+
+
 @dataclass
 class TrialRecord:
     """One finished trial of a study."""

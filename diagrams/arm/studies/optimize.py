@@ -72,6 +72,7 @@ from botlab.diagrams.gain_study import (
     StudyResult,
     Verdict,
     choose_ranges,
+    floor_verdict,
     lazy_client,
     run_gain_study,
     study_json,
@@ -342,24 +343,9 @@ def arm_margins(model, config: ArmConfig, joints: list[str], params: dict) -> di
 
 
 def arm_verdict(margins: dict, floor: ArmMarginFloor) -> Verdict:
-    """Judges `arm_margins` against the floor."""
-    rho = margins["spectral_radius"]
-    if rho >= 1.0:
-        return Verdict(False, margins, 100.0 + 100.0 * (rho - 1.0),
-                       f"unstable: spectral radius {rho:.4f}")
-    short = {}
-    for joint, m in margins["joints"].items():
-        for label, value in (("gain margin up", floor.gain_margin_db - m["gain_margin_db"]),
-                             ("gain margin down",
-                              floor.gain_margin_db + m["gain_margin_lower_db"]),
-                             ("phase margin", floor.phase_margin_deg - m["phase_margin_deg"])):
-            if math.isfinite(value) and value > 0.0:
-                short[f"{joint} {label}"] = value
-    if short:
-        reason = ", ".join(f"{k} {v:.2f} {'deg' if 'phase' in k else 'dB'} short"
-                           for k, v in short.items())
-        return Verdict(False, margins, float(sum(short.values())), reason)
-    return Verdict(True, margins, 0.0, "")
+    """Judges `arm_margins` against the floor (each joint's shortfalls named by the joint)."""
+    return floor_verdict(margins, {f"{joint} ": m for joint, m in margins["joints"].items()},
+                         floor)
 
 
 # --------------------------------------------------------------------------------------------

@@ -90,6 +90,7 @@ from botlab.diagrams.gain_study import (
     StudyResult,
     TrialRecord,
     Verdict,
+    floor_verdict,
     lazy_client,
     run_gain_study,
     study_json,
@@ -471,19 +472,7 @@ def lifted_margins(loop: FirmwareLoop, gains: CascadeGains) -> dict:
 
 def margin_verdict(margins: dict, floor: MarginFloor) -> Verdict:
     """Judges `lifted_margins` against the floor."""
-    rho = margins["spectral_radius"]
-    if rho >= 1.0:
-        return Verdict(False, margins, 100.0 + 100.0 * (rho - 1.0),
-                       f"unstable: spectral radius {rho:.4f}")
-    short = {"gain margin up": floor.gain_margin_db - margins["gain_margin_db"],
-             "gain margin down": floor.gain_margin_db + margins["gain_margin_lower_db"],
-             "phase margin": floor.phase_margin_deg - margins["phase_margin_deg"]}
-    short = {k: v for k, v in short.items() if v > 0.0}
-    if short:
-        reason = ", ".join(f"{k} {v:.2f} {'deg' if 'phase' in k else 'dB'} short"
-                           for k, v in short.items())
-        return Verdict(False, margins, float(sum(short.values())), reason)
-    return Verdict(True, margins, 0.0, "")
+    return floor_verdict(margins, {"": margins}, floor)
 
 
 # --------------------------------------------------------------------------------------------
