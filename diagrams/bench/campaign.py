@@ -1,7 +1,9 @@
 """``botlab bench campaign``: campaign throughput with 1 and with 2 local Dask workers.
 
-Throughput is simulated seconds per wall-clock second over a batch of campaign runs (the stock
-robot let go at 5 deg, each run a Dask task), from the first submission to the last result.
+Throughput is simulated seconds per wall-clock second over a batch of campaign runs, from the
+first submission to the last result. Each run is the campaign's own task (`run_one`: sample,
+check, simulate, judge) on the stock robot let go at 5 deg, with nothing varied but the noise
+seed, so the figure carries every per-run cost a campaign pays.
 The clusters' start and one warm-up run per worker (imports, first diagram) are left out: they
 are paid once per campaign, not per run. Each figure is the median of interleaved batches. The
 target is near-linear scaling, 2 workers at least 1.7 times 1; the machine must have two free
@@ -16,8 +18,8 @@ from botlab.diagrams.dask_pool import (
     dask_client,
     run_tasks,
 )
-from botlab.diagrams.tumbler.runs.scenario import Scenario, simulate_scenario
-from botlab.systems.config import dump_config, load_config
+from botlab.diagrams.tumbler.studies.campaign import run_one
+from botlab.systems.config import dump_config
 from botlab.systems.tumbler.config import TumblerConfig
 
 TARGET_SPEEDUP = 1.7
@@ -25,32 +27,52 @@ TARGET_SPEEDUP = 1.7
 CAMPAIGN_RUNS, CAMPAIGN_RUN_SEC, TARGET_CAMPAIGN_MIN = 1000, 10.0, 5.0
 
 
-def bench_run(index: int, common: dict) -> tuple[float, float, float]:
-    """One benchmark run (a Dask task); returns simulated, CPU and wall-clock seconds."""
-    wall, cpu = time.perf_counter(), time.thread_time()
-    config = load_config(TumblerConfig, data=common["base_yaml"])
-    scenario = Scenario(tilt_deg=5.0, duration_sec=common["duration_sec"], seed=index)
-    simulate_scenario(config, scenario)
-    return scenario.duration_sec, time.thread_time() - cpu, time.perf_counter() - wall
+def bench_job(duration_sec: float) -> dict:
+    """The campaign job of the benchmark: the stock robot, 5 deg, ``duration_sec`` long."""
+    return {"vary": {"tilt_deg": 5.0, "duration_sec": float(duration_sec)},
+            "source": "botlab bench campaign", "base_yaml": dump_config(TumblerConfig()),
+            "seed": 0, "timeout_sec": 3600.0}
 
 
-def _warm_up(client, base_yaml: str) -> None:
+def bench_run(index: int, job: dict) -> tuple[float, float, float]:
+    """One benchmark run (a Dask task): the campaign's `run_one`; returns simulated, CPU and
+    wall-clock seconds.
+
+    Raises:
+        RuntimeError: The run did not complete (a benchmark of failing runs would mislead).
+    """
+    cpu = time.thread_time()
+    record = run_one(index, job)
+    if record["status"] != "ok":
+        raise RuntimeError(f"benchmark run {index}: {record['status']}: {record['error']}")
+    return record["sim_s"], time.thread_time() - cpu, record["wall_s"]
+
+
+def _warm_up(client, duration_sec: float) -> None:
     """One short run on every worker: imports and the first diagram are not per-run costs."""
-    warm = {"base_yaml": base_yaml, "duration_sec": 0.5}
+    warm = bench_job(min(duration_sec, 0.5))
     futures = [client.submit(bench_run, 1000 + w, warm, workers=[address], pure=False)
                for w, address in enumerate(client.scheduler_info()["workers"])]
     client.gather(futures)
 
 
-def _batch(client, workers: int, runs: int, common: dict) -> dict:
+def _batch(client, workers: int, runs: int, job: dict) -> dict:
     """One timed batch of ``runs`` runs."""
-    done = []
+    done, errors = [], []
+
+    def on_result(item, result, error):
+        if error is not None:
+            errors.append(error)
+        else:
+            done.append(result)
+
     started = time.perf_counter()
     run_tasks(client, bench_run, list(range(runs)),
               [f"botlab-bench-{workers}-{time.time_ns()}-{i}" for i in range(runs)],
-              lambda item, result, error: done.append(result or (0.0, 0.0, 1.0)),
-              common=common)
+              on_result, common=job)
     wall = time.perf_counter() - started
+    if errors:
+        raise RuntimeError(f"{len(errors)} of {runs} benchmark runs failed: {errors[0]}")
     simulated = sum(d[0] for d in done)
     # CPU over wall time inside the runs: below 1 when a neighbour takes the cores.
     cpu_share = sum(d[1] for d in done) / sum(d[2] for d in done)
@@ -72,17 +94,17 @@ def bench_campaign(json: bool = False, runs: int = 8, duration_sec: float = CAMP
         ``one_worker`` and ``two_workers`` (each with ``sim_s_per_wall_s``), ``speedup`` and
         ``target_speedup``.
     """
-    common = {"base_yaml": dump_config(TumblerConfig()), "duration_sec": duration_sec}
+    job = bench_job(duration_sec)
     batches = {1: [], 2: []}
     # Both clusters up at once and their batches interleaved, so that a neighbour's load on a
     # shared machine falls on both alike; each figure is the median of the rounds.
     with dask_client(workers=1) as one_client, dask_client(workers=2) as two_client:
         clients = {1: one_client, 2: two_client}
         for client in clients.values():
-            _warm_up(client, common["base_yaml"])
+            _warm_up(client, duration_sec)
         for _ in range(rounds):
             for workers, client in clients.items():
-                batches[workers].append(_batch(client, workers, runs, common))
+                batches[workers].append(_batch(client, workers, runs, job))
 
     def figure(workers):
         rates = [b["sim_s_per_wall_s"] for b in batches[workers]]

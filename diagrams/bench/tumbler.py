@@ -15,8 +15,8 @@ from pydrake.systems.primitives import ConstantVectorSource, ZeroOrderHold
 
 from botlab.diagrams.tumbler.runs.balance import prepare_tumbler
 from botlab.systems.tumbler.config import TumblerConfig
-from botlab.systems.tumbler.drive_train import wheel_torque
-from botlab.systems.tumbler.plant import build_tumbler_plant, set_pose
+from botlab.systems.tumbler.drive_train import has_coulomb_friction, wheel_torque
+from botlab.systems.tumbler.plant import build_tumbler_plant, connect_wheel_torque, set_pose
 
 # Constant PWM for the open-loop benchmark: enough to drive the wheels, well short of the limit.
 BENCH_PWM = (80.0, 80.0)
@@ -29,19 +29,25 @@ def _rtf(simulator, duration_sec: float) -> float:
 
 
 def bare_plant_rtf(config: TumblerConfig, duration_sec: float,
-                   firmware_stops: bool = False) -> float:
+                   firmware_stops: bool = False, motor_friction: bool = False) -> float:
     """The MultibodyPlant alone (same URDF, contact and integrator), constant wheel torque.
 
     With ``firmware_stops`` the integrator also stops where the firmware's events fall, at each
     tick and at the PWM write ``latency_sec`` later (two empty C++ holds): the plant stepping
-    as the closed loop makes it step, the fastest the closed loop could run with no other work.
+    as the closed loop makes it step. With ``motor_friction`` the torque goes through
+    `connect_wheel_torque`, so the plant carries the configured motors' Coulomb friction as the
+    closed loop's does (C++ only: a MatrixGain and the actuators' effort limits). Both together
+    are the fastest the closed loop could run on this robot with no Python at all.
     """
     builder = DiagramBuilder()
     model, _ = build_tumbler_plant(builder, config.plant, config.drive_train)
     # The torque the drive train gives at BENCH_PWM from rest, so both runs do similar work.
     torque = wheel_torque(config.drive_train, model.gear_ratio, BENCH_PWM, (0.0, 0.0))
     source = builder.AddSystem(ConstantVectorSource(np.asarray(torque)))
-    builder.Connect(source.get_output_port(), model.plant.get_actuation_input_port())
+    if motor_friction:
+        connect_wheel_torque(builder, model, source.get_output_port(), config.drive_train)
+    else:
+        builder.Connect(source.get_output_port(), model.plant.get_actuation_input_port())
     if firmware_stops:
         tick = config.timing.tick_period_sec
         for offset in (0.0, config.timing.latency_sec):
@@ -57,6 +63,17 @@ def bare_plant_rtf(config: TumblerConfig, duration_sec: float,
 def plant_at_firmware_stops_rtf(config: TumblerConfig, duration_sec: float) -> float:
     """`bare_plant_rtf` with the integrator stopping at the firmware's two events per tick."""
     return bare_plant_rtf(config, duration_sec, firmware_stops=True)
+
+
+def plant_with_motor_friction_rtf(config: TumblerConfig, duration_sec: float) -> float:
+    """`bare_plant_rtf` with the configured motors' Coulomb friction."""
+    return bare_plant_rtf(config, duration_sec, motor_friction=True)
+
+
+def plant_with_motor_friction_at_firmware_stops_rtf(config: TumblerConfig,
+                                                    duration_sec: float) -> float:
+    """`bare_plant_rtf` with the motors' friction and the firmware's two stops per tick."""
+    return bare_plant_rtf(config, duration_sec, firmware_stops=True, motor_friction=True)
 
 
 def plant_with_sensors_rtf(config: TumblerConfig, duration_sec: float) -> float:
@@ -167,12 +184,19 @@ TARGET_RATIO_TO_BARE_PLANT = 0.4
 def bench_balance(runs: int = 5, duration_sec: float = 10.0) -> dict:
     """``botlab bench balance``: the whole closed-loop diagram, beside the bare plant and the
     bare plant stopping where the firmware's events fall (the most the closed loop could reach
-    with its timing), all measured in turn in this run."""
+    with its timing), all measured in turn in this run. On a robot whose motors have Coulomb
+    friction (the default kit motor) the plant with that friction is timed too, without and
+    with the stops: the latter is the closed loop's ceiling on this robot."""
     config = TumblerConfig()
-    timed = interleaved_rtf({"closed": closed_loop_rtf, "bare": bare_plant_rtf,
-                             "stops": plant_at_firmware_stops_rtf}, config, duration_sec, runs)
+    functions = {"closed": closed_loop_rtf, "bare": bare_plant_rtf,
+                 "stops": plant_at_firmware_stops_rtf}
+    friction = has_coulomb_friction(config.drive_train)
+    if friction:
+        functions.update(friction=plant_with_motor_friction_rtf,
+                         friction_stops=plant_with_motor_friction_at_firmware_stops_rtf)
+    timed = interleaved_rtf(functions, config, duration_sec, runs)
     closed, bare, stops = timed["closed"], timed["bare"], timed["stops"]
-    return {
+    result = {
         "benchmark": "balance",
         "duration_s": duration_sec,
         "realtime_factor": closed["median"],
@@ -186,6 +210,18 @@ def bench_balance(runs: int = 5, duration_sec: float = 10.0) -> dict:
         "plant_at_firmware_stops_runs": stops,
         "ratio_of_plant_at_firmware_stops_to_bare": stops["median"] / bare["median"],
     }
+    if friction:
+        plain, stopped = timed["friction"], timed["friction_stops"]
+        result.update({
+            "plant_with_motor_friction_realtime_factor": plain["median"],
+            "plant_with_motor_friction_runs": plain,
+            "plant_with_motor_friction_at_firmware_stops_realtime_factor": stopped["median"],
+            "plant_with_motor_friction_at_firmware_stops_runs": stopped,
+            "ratio_of_plant_with_motor_friction_at_firmware_stops_to_bare":
+                stopped["median"] / bare["median"],
+            "ratio_to_plant_with_motor_friction": closed["median"] / plain["median"],
+        })
+    return result
 
 
 def ekf_closed_loop_rtf(config: TumblerConfig, duration_sec: float) -> float:
@@ -281,10 +317,25 @@ def format_bench(result: dict) -> str:
             lines.append(f"  bare plant, firmware stops {stops['median']:6.1f}x  "
                          f"(min {stops['min']:.1f}, max {stops['max']:.1f}; the integrator "
                          f"stopping at the tick and the PWM write, as in the closed loop)")
+            if "plant_with_motor_friction_runs" in result:
+                plain = result["plant_with_motor_friction_runs"]
+                stopped = result["plant_with_motor_friction_at_firmware_stops_runs"]
+                lines.append(f"  plant, motor friction      {plain['median']:6.1f}x  "
+                             f"(min {plain['min']:.1f}, max {plain['max']:.1f}; the robot's "
+                             f"Coulomb friction, C++ only)")
+                lines.append(f"  plant, friction and stops  {stopped['median']:6.1f}x  "
+                             f"(min {stopped['min']:.1f}, max {stopped['max']:.1f}; the "
+                             f"closed loop's ceiling on this robot)")
+            ceiling = result.get("ratio_of_plant_with_motor_friction_at_firmware_stops_to_bare",
+                                 result["ratio_of_plant_at_firmware_stops_to_bare"])
             lines.append(f"  ratio closed loop / bare  {result['ratio_to_bare_plant']:7.2f}   "
                          f"(target >= {result['target_ratio_to_bare_plant']:.1f}; the plant "
                          f"at the firmware's stops alone reaches "
-                         f"{result['ratio_of_plant_at_firmware_stops_to_bare']:.2f})")
+                         f"{result['ratio_of_plant_at_firmware_stops_to_bare']:.2f}, this "
+                         f"robot's ceiling {ceiling:.2f})")
+            if "ratio_to_plant_with_motor_friction" in result:
+                lines.append(f"  ratio closed loop / plant with its friction "
+                             f"{result['ratio_to_plant_with_motor_friction']:.2f}")
         elif "ekf_ms_per_tick" not in result:
             lines.append(f"  ratio with sensors / bare {result['ratio_to_baseline']:7.2f}")
     return "\n".join(lines)
