@@ -6,12 +6,11 @@ import math
 
 import numpy as np
 import pytest
-from pydrake.common import RandomGenerator
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 from pydrake.systems.estimators import DiscreteTimeSteadyStateKalmanFilter
 
 from botlab.diagrams.tumbler.runs.balance import simulate_tumbler, tick_table
-from botlab.diagrams.tumbler.wiring import build_tumbler
+from botlab.diagrams.tumbler.wiring import build_tumbler, seed_noise
 from botlab.systems.tumbler.config import TumblerConfig
 from botlab.systems.tumbler.firmware.kalman_filter import initial_kalman_state, kalman_angle_step
 from botlab.systems.tumbler.lqr_controller import (
@@ -184,7 +183,7 @@ def test_pwm_is_written_at_the_firmwares_instant_from_that_ticks_samples(lqr):
     simulator = Simulator(diagram)
     ApplySimulatorConfig(config.simulator, simulator)
     root = simulator.get_mutable_context()
-    diagram.SetRandomContext(root, RandomGenerator(SEED))
+    seed_noise(diagram, root, SEED)
     set_pose(handles.model, handles.plant.GetMyMutableContextFromRoot(root),
              pitch_rad=math.radians(3.0))
     simulator.Initialize()

@@ -5,7 +5,6 @@ import math
 
 import numpy as np
 import pytest
-from pydrake.common import RandomGenerator
 from pydrake.math import RigidTransform
 from pydrake.multibody.math import SpatialVelocity
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
@@ -13,7 +12,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-from botlab.diagrams.tumbler.wiring import add_mpu6050
+from botlab.diagrams.tumbler.wiring import add_mpu6050, seed_noise
 from botlab.systems.config import ConfigError
 from botlab.systems.tumbler.drive_train import DriveTrainConfig
 from botlab.systems.tumbler.firmware.timing import FirmwareTiming
@@ -38,7 +37,7 @@ def held_samples(config, pitch_deg=0.0, seconds=5.0, seed=7):
     logger = LogVectorOutput(mpu.GetOutputPort("raw"), builder, TIMING.tick_period_sec)
     diagram = builder.Build()
     simulator = Simulator(diagram)
-    diagram.SetRandomContext(simulator.get_mutable_context(), RandomGenerator(seed))
+    seed_noise(diagram, simulator.get_mutable_context(), seed)
     simulator.AdvanceTo(seconds)
     return logger.FindLog(simulator.get_context()).data().T
 

@@ -12,11 +12,10 @@ import math
 
 import numpy as np
 import pytest
-from pydrake.common import RandomGenerator
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
 from botlab.diagrams.tumbler.runs.balance import SETTLED_DEG, simulate_tumbler, tick_table
-from botlab.diagrams.tumbler.wiring import build_tumbler
+from botlab.diagrams.tumbler.wiring import build_tumbler, seed_noise
 from botlab.systems.tumbler.config import TumblerConfig
 from botlab.systems.tumbler.drive_train import dead_band_pwm, drive_train_preset
 from botlab.systems.tumbler.firmware.balance_cascade import cascade_tick, initial_cascade_state
@@ -348,10 +347,8 @@ def test_the_largest_push_the_default_gains_recover_is_a_few_newtons():
 #   - at t_k exactly. `Simulator.AdvanceTo(t)` returns after the publishes at t but before the
 #     updates at t (those run at the start of the next step), so the context is the one tick k's
 #     updates are computed from: the MPU6050's ``raw`` output there is the sample getMotion6
-#     returns in tick k. The chip's white noise is off in this run, with its offsets kept: the
-#     noise `RandomSource` redraws in an unrestricted update at the tick, which Drake runs before
-#     the tick's discrete updates, so with noise the reading just before t_k's updates would
-#     carry the previous tick's draw;
+#     returns in tick k (the noise `ImuNoise` gives is tick k's from t_k on, before and after
+#     the tick's updates). The chip's white noise is off in this run, with its offsets kept;
 #   - at t_k + latency - eps: the encoders have latched tick k's pulses and the Kalman filter has
 #     run on sample k, but the cascade has not written the PWM yet;
 #   - at t_k + latency + eps: the cascade has written tick k's PWM.
@@ -380,7 +377,7 @@ def start_closed_loop(config, commands, tilt_deg=5.0):
     simulator = Simulator(diagram)
     ApplySimulatorConfig(config.simulator, simulator)
     root = simulator.get_mutable_context()
-    diagram.SetRandomContext(root, RandomGenerator(SEED))
+    seed_noise(diagram, root, SEED)
     set_pose(handles.model, handles.plant.GetMyMutableContextFromRoot(root),
              pitch_rad=math.radians(tilt_deg))
     simulator.Initialize()

@@ -29,14 +29,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.common import RandomDistribution
+from pydrake.common import RandomGenerator
 from pydrake.multibody.plant import ExternallyAppliedSpatialForceMultiplexer
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     LogVectorOutput,
     MatrixGain,
-    RandomSource,
     VectorLogSink,
     ZeroOrderHold,
 )
@@ -52,6 +51,7 @@ from botlab.systems.tumbler.firmware.avr_chip_system import AvrChip, ChipSession
 from botlab.systems.tumbler.firmware.balance_cascade import BalanceCascade, CascadeStateVector
 from botlab.systems.tumbler.firmware.kalman_filter import KalmanFilter, KalmanStateVector
 from botlab.systems.tumbler.firmware.timing import FirmwareTiming
+from botlab.systems.tumbler.imu_noise import ImuNoise
 from botlab.systems.tumbler.live_remote import LiveRemote
 from botlab.systems.tumbler.lqr_controller import LqrController, LqrDesign
 from botlab.systems.tumbler.mpu6050 import Mpu6050
@@ -279,14 +279,26 @@ def build_tumbler(config: TumblerConfig, controller: str = "firmware",
 def add_mpu6050(builder: DiagramBuilder, model: TumblerModel, config,
                 timing: FirmwareTiming) -> Mpu6050:
     """Adds the MPU6050 on the plant's ``imu`` frame, read at the firmware's ticks, with its
-    noise from a seeded `RandomSource`."""
-    noise = builder.AddNamedSystem(
-        "imu_noise", RandomSource(RandomDistribution.kGaussian, 6, timing.tick_period_sec))
+    noise from an `ImuNoise` named ``imu_noise`` (seed it with `seed_noise`)."""
+    noise = builder.AddNamedSystem("imu_noise", ImuNoise(timing))
     imu = builder.AddNamedSystem(
         "mpu6050", Mpu6050(config, model, imu_pose_in_chassis(model), timing))
     builder.Connect(model.plant.get_state_output_port(), imu.GetInputPort("plant_state"))
     builder.Connect(noise.get_output_port(), imu.GetInputPort("noise"))
     return imu
+
+
+def seed_noise(diagram: Diagram, context, seed: int) -> None:
+    """Puts a diagram with an MPU6050 (`add_mpu6050`) in its random state for ``seed``.
+
+    ``diagram.SetRandomContext(context, RandomGenerator(seed))`` for any random element, then
+    the MPU6050's noise seeded as that call seeded the `RandomSource` it once came from, so a
+    seed gives the same readings it always has. Like ``SetRandomContext`` it puts every other
+    state back to its default first.
+    """
+    diagram.SetRandomContext(context, RandomGenerator(seed))
+    noise = diagram.GetSubsystemByName("imu_noise")
+    noise.set_seed(noise.GetMyMutableContextFromRoot(context), seed)
 
 
 def _add_ekf(builder: DiagramBuilder, config: TumblerConfig, handles: TumblerHandles,

@@ -15,8 +15,9 @@ change is exactly that motion. The angular velocity is read from the state too r
 Drake's `Gyroscope`: under CENIC the plant's cached body velocities are those at the start of
 the last integrator step (3.1 ms old at a tick), while the state vector itself is current.
 
-The noise arrives on an input port as standard normal samples from a seeded Drake
-`RandomSource`, so a run is reproducible from its seed. The DLPF is left at its power-on
+The noise arrives on an input port as standard normal samples, new at every tick, from a
+seeded `botlab.systems.tumbler.imu_noise.ImuNoise` (a Drake `RandomSource`'s stream), so a run
+is reproducible from its seed. The DLPF is left at its power-on
 setting (260 Hz accel, 256 Hz gyro), whose correlation time (under 1 ms) is far below the
 firmware's 5 ms tick, so successive samples are independent.
 

@@ -16,10 +16,9 @@ import sys
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.common import RandomGenerator
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
-from botlab.diagrams.tumbler.wiring import build_tumbler
+from botlab.diagrams.tumbler.wiring import build_tumbler, seed_noise
 from botlab.systems.config import ConfigError
 from botlab.systems.tumbler.body_motion import (
     MOTION_FIELDS,
@@ -184,7 +183,7 @@ def prepare_tumbler(config: TumblerConfig, tilt_deg: float = 5.0,
     simulator = Simulator(diagram)
     ApplySimulatorConfig(config.simulator, simulator)
     context = simulator.get_mutable_context()
-    diagram.SetRandomContext(context, RandomGenerator(seed))
+    seed_noise(diagram, context, seed)
     plant_context = handles.plant.GetMyMutableContextFromRoot(context)
     set_pose(handles.model, plant_context, pitch_rad=tilt_rad)
     if wheel_angles_rad is not None:

@@ -17,7 +17,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.common import RandomGenerator
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import (
@@ -28,7 +27,7 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
-from botlab.diagrams.tumbler.wiring import add_mpu6050
+from botlab.diagrams.tumbler.wiring import add_mpu6050, seed_noise
 from botlab.systems.tumbler.config import TumblerConfig
 from botlab.systems.tumbler.drive_train import PWM_FULL, DriveTrain
 from botlab.systems.tumbler.encoders import WheelEncoders
@@ -218,7 +217,7 @@ def imu_at_rest_test(config: TumblerConfig, seconds: float, seed: int = 0) -> Im
     simulator = Simulator(diagram)
     ApplySimulatorConfig(config.simulator, simulator)
     context = simulator.get_mutable_context()
-    diagram.SetRandomContext(context, RandomGenerator(seed))
+    seed_noise(diagram, context, seed)
     simulator.AdvanceTo(ticks * tick)
     data = logger.FindLog(context).data()
     return ImuBenchLog(imu_raw=data[:, 1:ticks + 1].T.copy(), tick_period_sec=tick)
