@@ -229,3 +229,21 @@ def test_bench_balance_says_what_its_target_is():
         result["realtime_factor"] / result["baseline_realtime_factor"])
     assert "ratio closed loop / bare" in text and "target >= 0.4" in text
     assert result["plant_at_firmware_stops_runs"]["runs"] == 1
+    # The default kit motor's friction is timed on the plant alone too: the loop's ceiling.
+    assert result["plant_with_motor_friction_at_firmware_stops_runs"]["runs"] == 1
+    assert result["ratio_of_plant_with_motor_friction_at_firmware_stops_to_bare"] == pytest.approx(
+        result["plant_with_motor_friction_at_firmware_stops_realtime_factor"]
+        / result["baseline_realtime_factor"])
+    assert "plant, friction and stops" in text and "this robot's ceiling" in text
+
+
+def test_bench_campaign_times_the_campaigns_own_run():
+    from botlab.diagrams.bench.campaign import bench_job, bench_run
+
+    simulated, cpu, wall = bench_run(0, bench_job(0.2))
+    assert simulated == pytest.approx(0.2) and 0.0 < cpu and 0.0 < wall
+    # A run the campaign refuses (the lean out of range) is not timed as if it had run.
+    job = bench_job(0.2)
+    job["vary"]["tilt_deg"] = 95.0
+    with pytest.raises(RuntimeError, match="benchmark run 0: error"):
+        bench_run(0, job)
