@@ -31,6 +31,8 @@ _TWO_32 = 4294967296.0
 _TWO_64 = 18446744073709551616.0
 # 32-bit words per chunk of the stream (four per attempt of the polar method).
 _CHUNK_WORDS = 4096
+# Samples kept behind the latest one asked for (a long run lets the older ones go).
+_KEPT_BEHIND = 4096
 
 
 def generator_seed(seed: int) -> int:
@@ -69,10 +71,10 @@ class NormalStream:
         return self._samples[offset:offset + count]
 
     def _extend(self, needed: int) -> None:
-        """Draws chunks until sample ``needed - 1`` is drawn, keeping of the samples drawn
-        before only the last chunk's worth before it."""
+        """Draws chunks until sample ``needed - 1`` is drawn, keeping of those drawn before only
+        the last `_KEPT_BEHIND`."""
         end = self._first + len(self._samples)
-        keep_from = min(end, max(self._first, needed - _CHUNK_WORDS))
+        keep_from = min(end, max(self._first, needed - _KEPT_BEHIND))
         parts = [self._samples[keep_from - self._first:]]
         while end < needed:
             chunk = self._draw_chunk()
@@ -111,7 +113,7 @@ class ImuNoise(LeafSystem):
     default that of seed 0). Set it with `set_seed`.
 
     The samples are a function of the seed and the tick alone, so they are worked out from the
-    time; the stream of a seed is kept once it has been drawn.
+    time, from a `NormalStream` of the seed drawn as the run asks for it.
     """
 
     def __init__(self, timing: FirmwareTiming):
