@@ -501,16 +501,9 @@ class ChassisKinematics:
             return (np.broadcast_to(self._fixed[0], (count, 3, 3)),
                     np.broadcast_to(self._fixed[1], (count, 3)))
         q = self._q
-        w, x, y, z = states[q], states[q + 1], states[q + 2], states[q + 3]
-        n = w * w + x * x + y * y + z * z
-        s = 2.0 / n
-        # The same operations as rotation_rows, on every state at once.
-        R = np.stack([
-            np.stack([1 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)], -1),
-            np.stack([s * (x * y + w * z), 1 - s * (x * x + z * z), s * (y * z - w * x)], -1),
-            np.stack([s * (x * z - w * y), s * (y * z + w * x), 1 - s * (x * x + y * y)], -1)],
-            -2)
-        return R, states[q + 4:q + 7].T
+        # The rows of every state's R_WC at once: (3, 3, N), then N first.
+        R = np.array(_quaternion_rows(states[q], states[q + 1], states[q + 2], states[q + 3]))
+        return np.moveaxis(R, -1, 0), states[q + 4:q + 7].T
 
     def velocities_of(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """w_WC and v_WCo (N x 3 each, world frame) of N states (the columns of ``states``)."""
@@ -524,12 +517,7 @@ class ChassisKinematics:
         if not self._floating:
             return self._fixed[0].tolist()
         q = self._q
-        w, x, y, z = state[q], state[q + 1], state[q + 2], state[q + 3]
-        n = w * w + x * x + y * y + z * z
-        s = 2.0 / n
-        return [[1 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
-                [s * (x * y + w * z), 1 - s * (x * x + z * z), s * (y * z - w * x)],
-                [s * (x * z - w * y), s * (y * z + w * x), 1 - s * (x * x + y * y)]]
+        return _quaternion_rows(state[q], state[q + 1], state[q + 2], state[q + 3])
 
     def velocity_list(self, state) -> list[float]:
         """w_WC then v_WCo (world frame) as six plain numbers, for scalar arithmetic."""
@@ -537,6 +525,15 @@ class ChassisKinematics:
             return [0.0] * 6
         v = self._v
         return [float(value) for value in state[v:v + 6]]
+
+
+def _quaternion_rows(w, x, y, z) -> list[list]:
+    """The rows of the rotation of a quaternion (w, x, y, z), not necessarily of unit length:
+    plain floats for one state, or arrays of N for N states (the same operations)."""
+    s = 2.0 / (w * w + x * x + y * y + z * z)
+    return [[1 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
+            [s * (x * y + w * z), 1 - s * (x * x + z * z), s * (y * z - w * x)],
+            [s * (x * z - w * y), s * (y * z + w * x), 1 - s * (x * x + y * y)]]
 
 
 def imu_pose_in_chassis(model: TumblerModel) -> RigidTransform:
