@@ -487,6 +487,16 @@ class EkfModel:
         """How the chip's z axis reads the chassis's yaw rate (+1 for the kit's mounting)."""
         return float(self._R_CS[2][2])
 
+    def yaw_rate(self, gz_lsb):
+        """The chassis's yaw rate, rad/s, that a raw gz reading (its bias taken off) says; a
+        float or an array of them."""
+        return self.yaw_gyro_sign * gz_lsb / self.gyro_lsb_per_rad_s
+
+    def counts_middle_rad(self, left: float, right: float) -> float:
+        """The middle of the mean count's encoder interval, as a wheel angle: what the white
+        encoder model reads the wheels' mean angle as."""
+        return (0.5 * (left + right) + 0.5) / self.counts_per_rad
+
 
 def _to_autodiff(value):
     return value if isinstance(value, AutoDiffXd) else AutoDiffXd(float(value))

@@ -510,7 +510,7 @@ def signed_counts(model: EkfModel, estimate, counts, pulses, gz_raw: float, pwm,
         tick_sec: The tick.
     """
     r = model.params.wheel_radius_m
-    yaw_rate = model.yaw_gyro_sign * gz_raw / model.gyro_lsb_per_rad_s
+    yaw_rate = model.yaw_rate(gz_raw)
     _, x_ddot, _, pitch_ddot = model.derivative(list(estimate[:SAGITTAL]), pwm, tick_sec,
                                                 yaw_rate)
     rate = estimate[1] / r - estimate[3]
@@ -630,7 +630,7 @@ def ekf_measurements(model: EkfModel, state: np.ndarray, imu_raw, pulses, pwm
                            float(imu_raw[5]) - view.gyro_z_bias_lsb,
                            (float(pwm[0]), float(pwm[1])), model.tick_sec)
     y = np.array([imu_raw[1], imu_raw[2], imu_raw[3],
-                  (0.5 * (counts[0] + counts[1]) + 0.5) / model.counts_per_rad])
+                  model.counts_middle_rad(counts[0], counts[1])])
     return y, counts
 
 
@@ -693,8 +693,7 @@ def ekf_step(model: EkfModel, config: EkfConfig, noise: EkfNoise, timing: Firmwa
     gz_lsb = bias_z if gz_lsb is None else float(gz_lsb)
     # The yaw rate over [t_{k-1}, t_k] by the trapezoid rule: it turns the half difference and
     # splits the wheels' rates for their friction.
-    yaw_rate = (model.yaw_gyro_sign * (0.5 * (view.gz_last_lsb + gz_lsb) - bias_z)
-                / model.gyro_lsb_per_rad_s)
+    yaw_rate = model.yaw_rate(0.5 * (view.gz_last_lsb + gz_lsb) - bias_z)
     # Its noise: the mean of two samples of the chip's gyro noise (R's gx entry, the same chip).
     yaw_rate_sd = math.sqrt(0.5 * noise.R[2, 2]) / model.gyro_lsb_per_rad_s
     if started:
@@ -722,7 +721,7 @@ def ekf_step(model: EkfModel, config: EkfConfig, noise: EkfNoise, timing: Firmwa
         crossings_model = reads_crossings(config)
         if crossings_model:
             # The white model's innovation, for the log: the counts' middle less the estimate.
-            middle = (0.5 * (view.counts_left + view.counts_right) + 0.5) / model.counts_per_rad
+            middle = model.counts_middle_rad(view.counts_left, view.counts_right)
             y = np.concatenate((y[:N_GAUSSIAN_IMU], [middle]))
         innovation = y - predicted
         # The Gaussian measurements: all four, or the IMU's three with crossing encoders.
@@ -745,8 +744,7 @@ def ekf_step(model: EkfModel, config: EkfConfig, noise: EkfNoise, timing: Firmwa
         if crossings_model:
             estimate, P, counts, crossings = encoder_update(
                 model, estimate, P, (view.counts_left, view.counts_right), pulses,
-                model.half_difference_per_yaw * model.yaw_gyro_sign * (gz_lsb - bias_z)
-                / model.gyro_lsb_per_rad_s)
+                model.half_difference_per_yaw * model.yaw_rate(gz_lsb - bias_z))
     estimate, P = _reset_clone(model, estimate, P)
     return pack_state(estimate, P, innovation, variance, nis, pwm, counts, 1.0, disturbed,
                       crossings, gz_lsb, bias_z)

@@ -77,7 +77,7 @@ def noise_run(item: dict, common: dict) -> dict:
     half = half_difference_truth(table, config)
     gz = table["gz"]
     bias = table["ekf_gyro_z_bias_lsb"][1]
-    yaw_rate = model.yaw_gyro_sign * (0.5 * (gz[:-1] + gz[1:]) - bias) / model.gyro_lsb_per_rad_s
+    yaw_rate = model.yaw_rate(0.5 * (gz[:-1] + gz[1:]) - bias)
     half_error = np.diff(half) - tick * model.half_difference_per_yaw * yaw_rate
     edge = 2.0 * math.pi / config.encoder.counts_per_wheel_rev
     sign_errors = 0
