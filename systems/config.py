@@ -215,9 +215,10 @@ class _CheckingLoader(_DuplicateKeys, yaml.SafeLoader):
     """PyYAML's pure-Python safe loader, checking: its error messages are the ones we show."""
 
 
-# libyaml's parser, about ten times faster (a campaign parses its base YAML once per run). Its
-# error messages differ from the pure-Python parser's, so a document it refuses is parsed again
-# by `_CheckingLoader` for the message.
+# libyaml's parser, about ten times faster (every `load_config` parses first; Dask tasks such as
+# `botlab study ekf-noise`'s load their config once per run). Its error messages differ from the
+# pure-Python parser's, so a document it refuses is parsed again by `_CheckingLoader` for the
+# message.
 _FastLoader = (type("_FastLoader", (_DuplicateKeys, yaml.CSafeLoader), {})
                if getattr(yaml, "__with_libyaml__", False) else _CheckingLoader)
 for _loader in {_CheckingLoader, _FastLoader}:
